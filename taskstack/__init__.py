@@ -1,0 +1,52 @@
+"""taskstack: prioritized acceleration-level QP robot control on Pinocchio.
+
+The decision variable of every QP is the joint acceleration ``q̈`` (rad/s²).
+See DESIGN.md for the math; equation numbers like (3.2) refer to
+R.J.M. van der Struijk, *Reach Tasks in QP Robot Control* (TU/e, 2019).
+
+Quick start::
+
+    import taskstack as ts
+    robot = ts.load_robot("ur5")
+    task = ts.PositionTask(robot, "tool0", target=[0.4, 0.2, 0.5], kp=3.0)
+    ctrl = ts.SoftController(robot, [task])
+    traj = ts.simulate(ctrl, q0=robot.neutral() + 0.5, duration=4.0)
+"""
+
+from .constraints import LinearEquality, LinearInequality
+from .controller import ControlOutput, SoftController
+from .exceptions import (
+    AssetNotFoundError,
+    InvalidParameterError,
+    TaskPointSingularityError,
+    TaskStackError,
+    UnknownFrameError,
+    UnknownJointError,
+    UnknownRobotError,
+    UnknownSolverError,
+)
+from .kinematics import FrameState, Kinematics, SpatialFrameState
+from .robots import KNOWN_ROBOTS, RobotModel, example_robot_data_share, load_robot
+from .simulation import TaskLog, Trajectory, integrate, simulate
+from .solvers import QPResult, SoftWeightedSolver, SolveStatus, available_solvers, make_backend
+from .tasks import (
+    DirectionTask,
+    LeastSquaresTerm,
+    LineTask,
+    OrientationTask,
+    PlaneTask,
+    PoseSplitTask,
+    PoseTask,
+    PositionDirectionTask,
+    PositionTask,
+    PostureTask,
+    SE3Task,
+    Task,
+    TaskPoints,
+    spatial_acceleration,
+    spatial_twist,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [name for name in dir() if not name.startswith("_")]

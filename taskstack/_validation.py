@@ -1,0 +1,110 @@
+"""Small helpers that turn user input into validated float arrays.
+
+Each helper raises :class:`~taskstack.exceptions.InvalidParameterError` naming
+the parameter, the value it got and what it expected.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .exceptions import InvalidParameterError
+
+
+def _short(value) -> str:
+    text = np.array2string(np.asarray(value), precision=4, threshold=12) if _is_array_like(value) else repr(value)
+    return text if len(text) < 200 else text[:197] + "..."
+
+
+def _is_array_like(value) -> bool:
+    try:
+        np.asarray(value, dtype=float)
+        return True
+    except (TypeError, ValueError):
+        return False
+
+
+def as_array(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
+    """Return ``value`` as a finite float array of exactly ``shape`` (always a copy)."""
+    # Fast path for the hot loop: a float64 array of the right shape whose sum is finite
+    # (a NaN or inf anywhere makes the sum non-finite).
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == shape and math.isfinite(value.sum()):
+        return value.copy()
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidParameterError(f"{name} must be numeric with shape {shape}, got {value!r}") from exc
+    if arr.shape != shape:
+        raise InvalidParameterError(f"{name} must have shape {shape}, got shape {arr.shape}: {_short(arr)}")
+    if not np.all(np.isfinite(arr)):
+        raise InvalidParameterError(f"{name} must be finite, got {_short(arr)}")
+    return arr
+
+
+def as_vector(name: str, value, size: int) -> np.ndarray:
+    """Return ``value`` as a finite float vector of length ``size``."""
+    return as_array(name, value, (size,))
+
+
+def as_scalar(name: str, value, *, minimum: float | None = None, strict: bool = False) -> float:
+    """Return ``value`` as a finite float, optionally bounded below."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError) as exc:
+        raise InvalidParameterError(f"{name} must be a real number, got {value!r}") from exc
+    if not np.isfinite(x):
+        raise InvalidParameterError(f"{name} must be finite, got {x!r}")
+    if minimum is not None and (x < minimum or (strict and x == minimum)):
+        rel = ">" if strict else ">="
+        raise InvalidParameterError(f"{name} must be {rel} {minimum}, got {x!r}")
+    return x
+
+
+def as_psd_matrix(name: str, value, size: int) -> np.ndarray:
+    """Return a symmetric positive semi-definite ``size x size`` matrix.
+
+    Accepts a scalar ``s`` (meaning ``s I``), a vector of ``size`` diagonal
+    entries, or a full symmetric matrix.
+    """
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidParameterError(f"{name} must be a scalar, a {size}-vector or a {size}x{size} matrix, got {value!r}") from exc
+    if arr.ndim == 0:
+        mat = float(arr) * np.eye(size)
+    elif arr.shape == (size,):
+        mat = np.diag(arr)
+    elif arr.shape == (size, size):
+        mat = arr.copy()
+    else:
+        raise InvalidParameterError(
+            f"{name} must be a scalar, a {size}-vector or a {size}x{size} matrix, got shape {arr.shape}: {_short(arr)}"
+        )
+    if not np.all(np.isfinite(mat)):
+        raise InvalidParameterError(f"{name} must be finite, got {_short(value)}")
+    if not np.allclose(mat, mat.T, atol=1e-12 * max(1.0, np.abs(mat).max())):
+        raise InvalidParameterError(f"{name} must be symmetric, got {_short(mat)}")
+    mat = 0.5 * (mat + mat.T)
+    eig_min = np.linalg.eigvalsh(mat).min() if size else 0.0
+    if eig_min < -1e-12 * max(1.0, np.abs(mat).max()):
+        raise InvalidParameterError(
+            f"{name} must be positive semi-definite, got smallest eigenvalue {eig_min:.3g} in {_short(mat)}"
+        )
+    return mat
+
+
+def psd_sqrt(mat: np.ndarray) -> np.ndarray:
+    """Return ``L`` with ``Lᵀ L = mat`` for a symmetric PSD matrix (eigen-decomposition)."""
+    w, u = np.linalg.eigh(mat)
+    w = np.clip(w, 0.0, None)
+    return (u * np.sqrt(w)).T
+
+
+def as_rotation(name: str, value) -> np.ndarray:
+    """Return a proper rotation matrix (orthonormal, det +1) given as 3x3 array."""
+    rot = as_array(name, value, (3, 3))
+    if not np.allclose(rot.T @ rot, np.eye(3), atol=1e-6) or np.linalg.det(rot) < 0:
+        raise InvalidParameterError(f"{name} must be a rotation matrix (orthonormal, det +1), got {_short(rot)}")
+    return rot

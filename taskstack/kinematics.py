@@ -1,0 +1,149 @@
+"""The one kinematics update of a control step, shared by every task term.
+
+:meth:`Kinematics.update` runs forward kinematics with the measured (q, v) and
+zero joint acceleration, and the joint Jacobians, once per control step. Task
+terms then ask for the frames they need with :meth:`Kinematics.frame` (body,
+``pin.LOCAL`` quantities) or :meth:`Kinematics.spatial_frame`
+(``pin.WORLD``); each frame is evaluated at most once per update and cached,
+so two tasks on the same frame share the work.
+
+Because FK runs with q̈ = 0, every acceleration read here is the drift
+``J̇ v`` of its representation (DESIGN.md section 1, eq. 2.20).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import pinocchio as pin
+
+from ._validation import as_vector
+
+_LOCAL = pin.ReferenceFrame.LOCAL
+_WORLD = pin.ReferenceFrame.WORLD
+
+
+class FrameState(NamedTuple):
+    """Kinematics of one frame F at the current (q, v), in F's body representation (``pin.LOCAL``).
+
+    Attributes:
+        position: ``o_F``, origin of F in world frame A (m), shape (3,).
+        rotation: ``R_F`` = ᴬR_F, orientation of F in A, shape (3, 3).
+        jacobian: Body Jacobian ``[J^F_lin; J^F_ang]`` (``pin.LOCAL``), shape (6, nv),
+            mapping v to F's body twist ``ᴮv_{A,F}`` (eq. 2.7).
+        velocity: Body twist ``[v_lin; ω]`` (m/s, rad/s), expressed in F, shape (6,).
+        drift: Body acceleration ``[a_lin; α]`` at q̈ = 0 (m/s², rad/s²), the time
+            derivative of the body twist (eq. 2.20), expressed in F, shape (6,).
+        classical_drift: ``[a_lin + ω × v_lin; α]`` at q̈ = 0: the origin's
+            classical acceleration ``R_Fᵀ ö_F`` and α, expressed in F, shape (6,).
+
+    In A: ``ȯ_F = R_F v_lin``, ``ω = R_F ω_F``, and the origin's classical
+    acceleration is ``R_F (a_lin + ω × v_lin)``.
+    """
+
+    position: np.ndarray
+    rotation: np.ndarray
+    jacobian: np.ndarray
+    velocity: np.ndarray
+    drift: np.ndarray
+    classical_drift: np.ndarray
+
+
+class SpatialFrameState(NamedTuple):
+    """Kinematics of a frame B in the right-trivialized ("spatial", ``pin.WORLD``) representation.
+
+    Attributes:
+        placement: ᴬH_B as ``pin.SE3``.
+        jacobian: ᴬJ_{A,B}, shape (6, nv), so that ``v_B = ᴬJ v`` (eq. 2.12).
+        velocity: spatial twist ``v_B = [ȯ_B − ω × o_B; ω]`` (m/s, rad/s), shape (6,).
+        drift: ``ᴬJ̇ v``, the spatial acceleration at q̈ = 0 (m/s², rad/s²), shape (6,).
+    """
+
+    placement: pin.SE3
+    jacobian: np.ndarray
+    velocity: np.ndarray
+    drift: np.ndarray
+
+
+class Kinematics:
+    """Per-step kinematics buffer of one Pinocchio model.
+
+    Args:
+        model: The (reduced) model whose joints are controlled.
+
+    Attributes:
+        q: Configuration of the last update, shape (nq,).
+        v: Joint velocity of the last update, shape (nv,) (rad/s).
+        update_count: Number of updates so far (tests use it to check that
+            a control step runs kinematics exactly once).
+    """
+
+    def __init__(self, model: pin.Model):
+        self.model = model
+        self.data = model.createData()
+        self.q = pin.neutral(model)
+        self.v = np.zeros(model.nv)
+        self._zero_a = np.zeros(model.nv)
+        self._frames: dict[int, FrameState] = {}
+        self._spatial: dict[int, SpatialFrameState] = {}
+        self.update_count = 0
+        self._valid = False
+
+    def update(self, q, v) -> None:
+        """Forward kinematics at (q, v) with q̈ = 0 and the joint Jacobians; invalidates the frame cache.
+
+        Args:
+            q: Configuration, shape (nq,) (rad or m).
+            v: Joint velocity, shape (nv,) (rad/s or m/s).
+
+        Raises:
+            InvalidParameterError: wrong shape or non-finite entries.
+        """
+        q = as_vector("q", q, self.model.nq)
+        v = as_vector("v", v, self.model.nv)
+        self.q, self.v = q, v
+        pin.forwardKinematics(self.model, self.data, q, v, self._zero_a)
+        pin.computeJointJacobians(self.model, self.data)
+        self._frames.clear()
+        self._spatial.clear()
+        self.update_count += 1
+        self._valid = True
+
+    def _check(self) -> None:
+        if not self._valid:
+            raise RuntimeError("Kinematics.update(q, v) must be called before reading frames")
+
+    def frame(self, frame_id: int) -> FrameState:
+        """Body (``pin.LOCAL``) kinematics of frame ``frame_id`` (computed once per update)."""
+        state = self._frames.get(frame_id)
+        if state is None:
+            self._check()
+            model, data = self.model, self.data
+            placement = pin.updateFramePlacement(model, data, frame_id)
+            state = FrameState(
+                position=placement.translation.copy(),
+                rotation=placement.rotation.copy(),
+                jacobian=pin.getFrameJacobian(model, data, frame_id, _LOCAL),
+                velocity=pin.getFrameVelocity(model, data, frame_id, _LOCAL).vector,
+                drift=pin.getFrameAcceleration(model, data, frame_id, _LOCAL).vector,
+                classical_drift=pin.getFrameClassicalAcceleration(model, data, frame_id, _LOCAL).vector,
+            )
+            self._frames[frame_id] = state
+        return state
+
+    def spatial_frame(self, frame_id: int) -> SpatialFrameState:
+        """Spatial (``pin.WORLD``) kinematics of frame ``frame_id`` (computed once per update)."""
+        state = self._spatial.get(frame_id)
+        if state is None:
+            self._check()
+            model, data = self.model, self.data
+            placement = pin.updateFramePlacement(model, data, frame_id)
+            state = SpatialFrameState(
+                placement=pin.SE3(placement),
+                jacobian=pin.getFrameJacobian(model, data, frame_id, _WORLD),
+                velocity=pin.getFrameVelocity(model, data, frame_id, _WORLD).vector,
+                drift=pin.getFrameAcceleration(model, data, frame_id, _WORLD).vector,
+            )
+            self._spatial[frame_id] = state
+        return state

@@ -1,0 +1,292 @@
+"""Dense QP back-ends behind one interface, named as in qpsolvers.
+
+Every back-end solves::
+
+    min_x ½ xᵀ H x + gᵀ x   s.t.   A x = b,   l ≤ C x ≤ u
+
+and returns a :class:`QPResult` with a :class:`SolveStatus`. Back-ends keep
+their solver objects between calls: ``proxqp`` holds a persistent
+``proxsuite.proxqp.dense.QP`` per problem size, updated and warm-started each
+step; ``quadprog`` and ``daqp`` are active-set solvers without set-up cost;
+any other installed qpsolvers name goes through ``qpsolvers.solve_problem``
+(a new problem each call — fine for experiments, slow on a hot path).
+
+A back-end never returns NaN: on failure ``x`` is all zeros and the status
+says why.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from abc import ABC, abstractmethod
+from typing import NamedTuple
+
+import numpy as np
+
+from ..exceptions import UnknownSolverError
+
+#: Stand-in for an infinite bound (proxqp and daqp take large finite values).
+INF = 1e20
+
+
+class SolveStatus(str, enum.Enum):
+    """Outcome of a QP solve."""
+
+    OPTIMAL = "optimal"
+    INFEASIBLE = "infeasible"
+    MAX_ITERATIONS = "max_iterations"
+    ERROR = "error"
+    NON_FINITE_INPUT = "non_finite_input"
+
+    def __str__(self) -> str:
+        return self.value
+
+
+class QPResult(NamedTuple):
+    """Solution of one QP.
+
+    Attributes:
+        x: Minimizer (zeros unless ``status`` is OPTIMAL), shape (n,).
+        status: A :class:`SolveStatus`.
+        iterations: Solver iterations (0 where the solver does not report them).
+        message: Human-readable detail on failure, empty on success.
+    """
+
+    x: np.ndarray
+    status: SolveStatus
+    iterations: int = 0
+    message: str = ""
+
+    @property
+    def ok(self) -> bool:
+        """True if the solve was optimal."""
+        return self.status is SolveStatus.OPTIMAL
+
+
+class QPBackend(ABC):
+    """One QP solver. Subclasses implement :meth:`_solve`; :meth:`solve` checks inputs and outputs."""
+
+    name: str = ""
+
+    def solve(self, H, g, A=None, b=None, C=None, l=None, u=None) -> QPResult:  # noqa: E741
+        """Solve the QP of the module docstring.
+
+        ``A``, ``b`` (equalities) and ``C``, ``l``, ``u`` (inequalities) may be
+        None or have zero rows; ``l``/``u`` may hold ±inf for one-sided rows.
+        Back-ends receive None for absent blocks and finite bounds.
+        """
+        n = g.shape[0]
+        # One reduction per array: a NaN or inf entry makes its sum non-finite.
+        total = H.sum() + g.sum()
+        if A is not None and A.shape[0]:
+            total += A.sum() + b.sum()
+        else:
+            A = b = None
+        if C is not None and C.shape[0]:
+            m = C.shape[0]
+            l = np.full(m, -INF) if l is None else np.clip(l, -INF, INF)  # noqa: E741
+            u = np.full(m, INF) if u is None else np.clip(u, -INF, INF)
+            total += C.sum() + l.sum() + u.sum()  # bounds were clipped: only NaN is left to catch
+        else:
+            C = l = u = None  # noqa: E741
+        if not math.isfinite(total):
+            return QPResult(np.zeros(n), SolveStatus.NON_FINITE_INPUT, 0, "non-finite entry in H, g, A, b, C, l or u")
+        if C is not None and np.any(l > u):
+            i = int(np.argmax(l > u))
+            return QPResult(np.zeros(n), SolveStatus.INFEASIBLE, 0, f"inequality row {i} has lower {l[i]:.6g} > upper {u[i]:.6g}")
+        try:
+            result = self._solve(H, g, A, b, C, l, u)
+        except Exception as exc:  # solver-specific exceptions become a status, never a crash mid-control
+            return QPResult(np.zeros(n), SolveStatus.ERROR, 0, f"{self.name}: {type(exc).__name__}: {exc}")
+        if result.status is SolveStatus.OPTIMAL:
+            if not math.isfinite(result.x.sum()):
+                return QPResult(np.zeros(n), SolveStatus.ERROR, result.iterations, f"{self.name} returned a non-finite solution")
+            return result
+        return QPResult(np.zeros(n), result.status, result.iterations, result.message)
+
+    @abstractmethod
+    def _solve(self, H, g, A, b, C, l, u) -> QPResult:  # noqa: E741
+        """Back-end specific solve on validated, finite inputs."""
+
+
+class ProxQPBackend(QPBackend):
+    """proxsuite's dense ProxQP with a persistent, warm-started problem per (n, n_eq, n_in).
+
+    Args:
+        eps_abs: Absolute primal/dual residual tolerance (tight by default so
+            that hierarchy locks hold to ~1e-9).
+        max_iter: Iteration cap; reaching it reports MAX_ITERATIONS.
+    """
+
+    name = "proxqp"
+
+    def __init__(self, eps_abs: float = 1e-9, max_iter: int = 1000):
+        import proxsuite  # imported here so that other back-ends work without it
+
+        self._proxqp = proxsuite.proxqp
+        self.eps_abs = eps_abs
+        self.max_iter = max_iter
+        self._problems: dict[tuple[int, int, int], object] = {}
+        self._initialized: set[tuple[int, int, int]] = set()
+
+    def _problem(self, key):
+        qp = self._problems.get(key)
+        if qp is None:
+            qp = self._proxqp.dense.QP(*key)
+            qp.settings.eps_abs = self.eps_abs
+            qp.settings.eps_rel = 0.0
+            qp.settings.max_iter = self.max_iter
+            qp.settings.initial_guess = self._proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            qp.settings.verbose = False
+            self._problems[key] = qp
+        return qp
+
+    def _solve(self, H, g, A, b, C, l, u) -> QPResult:  # noqa: E741
+        key = (g.shape[0], 0 if A is None else A.shape[0], 0 if C is None else C.shape[0])
+        qp = self._problems.get(key) or self._problem(key)
+        if key in self._initialized:
+            qp.update(H, g, A, b, C, l, u)
+        else:
+            qp.init(H, g, A, b, C, l, u)
+            self._initialized.add(key)
+        qp.solve()
+        info = qp.results.info
+        status = info.status
+        out = self._proxqp.QPSolverOutput
+        if status == out.PROXQP_SOLVED:
+            return QPResult(qp.results.x.copy(), SolveStatus.OPTIMAL, int(info.iter))
+        # A failed solve leaves a bad warm start behind: start the next one cold.
+        self._initialized.discard(key)
+        self._problems.pop(key, None)
+        if status == out.PROXQP_MAX_ITER_REACHED:
+            return QPResult(np.zeros(key[0]), SolveStatus.MAX_ITERATIONS, int(info.iter), f"proxqp reached max_iter={self.max_iter}")
+        if status in (out.PROXQP_PRIMAL_INFEASIBLE, out.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE):
+            return QPResult(np.zeros(key[0]), SolveStatus.INFEASIBLE, int(info.iter), "proxqp: primal infeasible")
+        if status == out.PROXQP_DUAL_INFEASIBLE:
+            return QPResult(np.zeros(key[0]), SolveStatus.INFEASIBLE, int(info.iter), "proxqp: dual infeasible (unbounded)")
+        return QPResult(np.zeros(key[0]), SolveStatus.ERROR, int(info.iter), f"proxqp status {status}")
+
+
+class QuadprogBackend(QPBackend):
+    """Goldfarb–Idnani dual active set (quadprog); needs H positive definite (ε > 0)."""
+
+    name = "quadprog"
+
+    def __init__(self):
+        import quadprog
+
+        self._solve_qp = quadprog.solve_qp
+
+    def _solve(self, H, g, A, b, C, l, u) -> QPResult:  # noqa: E741
+        n = g.shape[0]
+        A, b = (np.zeros((0, n)), np.zeros(0)) if A is None else (A, b)
+        if C is None:
+            C, l, u = np.zeros((0, n)), np.zeros(0), np.zeros(0)  # noqa: E741
+        lo = l > -INF
+        hi = u < INF
+        # quadprog: min ½xᵀGx − aᵀx  s.t.  Mᵀ x ≥ c, the first meq rows equalities.
+        M = np.vstack([A, C[lo], -C[hi]]).T
+        c = np.concatenate([b, l[lo], -u[hi]])
+        try:
+            if M.shape[1]:
+                x, _, _, iters, _, _ = self._solve_qp(H, -g, np.ascontiguousarray(M), c, A.shape[0])
+            else:
+                x, _, _, iters, _, _ = self._solve_qp(H, -g)
+        except ValueError as exc:
+            text = str(exc)
+            if "inconsistent" in text:
+                return QPResult(np.zeros(n), SolveStatus.INFEASIBLE, 0, f"quadprog: {text}")
+            return QPResult(np.zeros(n), SolveStatus.ERROR, 0, f"quadprog: {text}")
+        return QPResult(np.asarray(x), SolveStatus.OPTIMAL, int(iters[0]))
+
+
+class DaqpBackend(QPBackend):
+    """DAQP dual active set; equality rows are passed as immutable active constraints."""
+
+    name = "daqp"
+    _EXIT = {
+        -1: (SolveStatus.INFEASIBLE, "primal infeasible"),
+        -2: (SolveStatus.ERROR, "cycling detected"),
+        -3: (SolveStatus.INFEASIBLE, "unbounded"),
+        -4: (SolveStatus.MAX_ITERATIONS, "iteration limit reached"),
+        -5: (SolveStatus.ERROR, "non-convex problem"),
+        -6: (SolveStatus.INFEASIBLE, "initial working set overdetermined (dependent equalities)"),
+    }
+
+    def __init__(self, iter_limit: int = 1000):
+        import daqp
+
+        self._daqp = daqp
+        self.iter_limit = iter_limit
+
+    def _solve(self, H, g, A, b, C, l, u) -> QPResult:  # noqa: E741
+        from ctypes import c_int
+
+        n = g.shape[0]
+        A, b = (np.zeros((0, n)), np.zeros(0)) if A is None else (A, b)
+        if C is None:
+            C, l, u = np.zeros((0, n)), np.zeros(0), np.zeros(0)  # noqa: E741
+        M = np.vstack([C, A])
+        upper = np.concatenate([u, b])
+        lower = np.concatenate([l, b])
+        sense = np.zeros(M.shape[0], dtype=c_int)
+        sense[C.shape[0]:] = 5  # active + immutable: an equality
+        x, _, exitflag, info = self._daqp.solve(
+            np.ascontiguousarray(H), np.ascontiguousarray(g), np.ascontiguousarray(M), upper, lower, sense,
+            iter_limit=self.iter_limit,
+        )
+        iters = int(info.get("iter", 0)) if isinstance(info, dict) else 0
+        if exitflag > 0:
+            return QPResult(np.asarray(x, dtype=float), SolveStatus.OPTIMAL, iters)
+        status, msg = self._EXIT.get(int(exitflag), (SolveStatus.ERROR, f"exit flag {exitflag}"))
+        return QPResult(np.zeros(n), status, iters, f"daqp: {msg}")
+
+
+class QpsolversBackend(QPBackend):
+    """Any solver installed for qpsolvers, through ``qpsolvers.solve_problem`` (new problem each call)."""
+
+    def __init__(self, name: str):
+        import qpsolvers
+
+        self._qpsolvers = qpsolvers
+        self.name = name
+
+    def _solve(self, H, g, A, b, C, l, u) -> QPResult:  # noqa: E741
+        G = h = None
+        if C is not None:
+            lo = l > -INF
+            hi = u < INF
+            G = np.vstack([-C[lo], C[hi]])
+            h = np.concatenate([-l[lo], u[hi]])
+        problem = self._qpsolvers.Problem(H, g, G, h, A, b)
+        solution = self._qpsolvers.solve_problem(problem, solver=self.name)
+        if solution.found and solution.x is not None:
+            return QPResult(np.asarray(solution.x, dtype=float), SolveStatus.OPTIMAL)
+        return QPResult(np.zeros(g.shape[0]), SolveStatus.INFEASIBLE, 0, f"{self.name}: no solution found")
+
+
+_NATIVE = {"proxqp": ProxQPBackend, "quadprog": QuadprogBackend, "daqp": DaqpBackend}
+
+
+def available_solvers() -> list[str]:
+    """Names accepted by :func:`make_backend`: the native back-ends plus every installed qpsolvers solver."""
+    import qpsolvers
+
+    return sorted(set(qpsolvers.available_solvers) | set(_NATIVE))
+
+
+def make_backend(solver: str | QPBackend = "proxqp", **settings) -> QPBackend:
+    """Create a back-end by qpsolvers name (``"proxqp"`` default, ``"quadprog"``, ``"daqp"``, ...).
+
+    Raises:
+        UnknownSolverError: the name is not an installed solver.
+    """
+    if isinstance(solver, QPBackend):
+        return solver
+    if solver in _NATIVE:
+        return _NATIVE[solver](**settings)
+    choices = available_solvers()
+    if solver not in choices:
+        raise UnknownSolverError(solver, choices)
+    return QpsolversBackend(solver)

@@ -1,0 +1,36 @@
+"""Equality-type task terms on q̈ (DESIGN.md section 2)."""
+
+from .base import LeastSquaresTerm, Task
+from .posture import PostureTask
+from .reach import (
+    DirectionTask,
+    LineTask,
+    OrientationTask,
+    PlaneTask,
+    PoseSplitTask,
+    PoseTask,
+    PositionDirectionTask,
+    PositionTask,
+)
+from .se3 import SE3Task, spatial_acceleration, spatial_twist
+from .task_points import TaskPoints, collinear, rigid_point_references
+
+__all__ = [
+    "LeastSquaresTerm",
+    "Task",
+    "TaskPoints",
+    "PositionTask",
+    "LineTask",
+    "PlaneTask",
+    "PositionDirectionTask",
+    "PoseTask",
+    "OrientationTask",
+    "PoseSplitTask",
+    "DirectionTask",
+    "SE3Task",
+    "PostureTask",
+    "spatial_twist",
+    "spatial_acceleration",
+    "collinear",
+    "rigid_point_references",
+]
