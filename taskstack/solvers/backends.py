@@ -22,6 +22,7 @@ import math
 from abc import ABC, abstractmethod
 from typing import NamedTuple
 
+import eigenpy  # ships with pinocchio: Eigen's Cholesky without LAPACK call overhead
 import numpy as np
 
 from ..exceptions import UnknownSolverError
@@ -65,9 +66,19 @@ class QPResult(NamedTuple):
 
 
 class QPBackend(ABC):
-    """One QP solver. Subclasses implement :meth:`_solve`; :meth:`solve` checks inputs and outputs."""
+    """One QP solver. Subclasses implement :meth:`_solve`; :meth:`solve` checks inputs and outputs.
+
+    Attributes:
+        unconstrained_first: With inequality rows and no equality rows, first
+            solve ``H x = −g`` (H is positive definite with ε > 0) and return
+            that minimizer if it satisfies every row exactly — it is then the
+            constrained optimum too (convexity). This is the first iteration
+            of a dual active-set method; it saves the solver call on steps
+            where no bound is active. Set False to always call the solver.
+    """
 
     name: str = ""
+    unconstrained_first: bool = True
 
     def solve(self, H, g, A=None, b=None, C=None, l=None, u=None) -> QPResult:  # noqa: E741
         """Solve the QP of the module docstring.
@@ -95,6 +106,13 @@ class QPBackend(ABC):
         if C is not None and np.any(l > u):
             i = int(np.argmax(l > u))
             return QPResult(np.zeros(n), SolveStatus.INFEASIBLE, 0, f"inequality row {i} has lower {l[i]:.6g} > upper {u[i]:.6g}")
+        if C is not None and A is None and self.unconstrained_first:
+            llt = eigenpy.LLT(H)
+            x0 = llt.solve(-g).reshape(-1) if llt.info() == eigenpy.ComputationInfo.Success else None
+            if x0 is not None and math.isfinite(x0.sum()):
+                cx = C @ x0
+                if (cx <= u).all() and (cx >= l).all():
+                    return QPResult(x0, SolveStatus.OPTIMAL, 0, "")
         try:
             result = self._solve(H, g, A, b, C, l, u)
         except Exception as exc:  # solver-specific exceptions become a status, never a crash mid-control

@@ -1,0 +1,29 @@
+"""Shared fixtures: robots are loaded once per session (URDF parsing is the slow part)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import taskstack as ts
+
+
+@pytest.fixture(scope="session")
+def ur5() -> ts.RobotModel:
+    return ts.load_robot("ur5")
+
+
+@pytest.fixture(scope="session")
+def panda() -> ts.RobotModel:
+    return ts.load_robot("panda")
+
+
+@pytest.fixture(params=["ur5", "panda"])
+def robot(request) -> ts.RobotModel:
+    """UR5 and Panda: every semantic test runs on both."""
+    return request.getfixturevalue(request.param)
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(20191205)
