@@ -1,0 +1,461 @@
+"""A task stack with priority levels, solved soft-weighted (eq. 1.10) or as a strict hierarchy (eq. 1.9).
+
+Levels ``1..K`` each hold one or more equality tasks (weighted within the
+level) and optionally inequality terms; hard constraints (level 0) hold in
+every QP (DESIGN.md section 3).
+
+**Soft mode (1.10)** — one QP over ``x = q̈`` and a slack per inequality row
+of the levels::
+
+    min Σ_k w_k (½‖A_k x − b_k‖²_{W_k} + ½‖s_k‖²) + ½ε‖x‖²
+    s.t. hard constraints,  C_k x ≤ c_k + s_k
+
+**Strict mode (1.9)** — for k = 1..K::
+
+    x_k* = argmin ½‖A_k x − b_k‖²_{W_k} + ½‖s_k‖² + ½ε‖x‖²
+           s.t. hard constraints, C_k x ≤ c_k + s_k,
+                A_j x = A_j x_j*,  C_j x ≤ c_j + s_j*   (j < k)
+
+The lock keeps what level j *achieved*, not its target: an unreachable
+higher task keeps its best residual and lower levels use what is left.
+
+How the equality locks are kept — **nullspace parametrization**. Locks are
+often rank-deficient (three task points give 9 rows on 6 joints; a level can
+use every DoF), which makes them degenerate equality constraints for a QP
+solver. Instead the stack keeps ``x = x̂ + Z z`` with ``Z`` an orthonormal
+basis of the nullspace of every locked row so far: after level k, the SVD
+``(M_k Z) = U Σ Vᵀ`` (``M_k`` the level's weighted rows; computed from the
+eigen-decomposition of the Gram matrix ``(M_k Z)ᵀ(M_k Z)``, which the QP
+needs anyway) splits V into the rank part and the rest, and
+``Z ← Z V_null``. Rank is decided by ``σ > rank_tol · max(1, σ_max)``. Then
+
+* the locks hold by construction (no equality rows reach the solver, so
+  rank deficiency cannot make a solve fail),
+* each lower level solves a smaller QP in ``z`` (``dim z = nv − rank``),
+* a level left with ``dim z = 0`` is reported without a solve (nothing left).
+
+Inequality locks ``C_j x ≤ c_j + s_j*`` and hard constraints are carried into
+z-space as ``C Z z ≤ c − C x̂``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Iterable, NamedTuple, Sequence
+
+import eigenpy
+import numpy as np
+
+from ._validation import as_scalar
+from .constraints import LinearInequality
+from .exceptions import InvalidParameterError
+from .inequalities import InequalityTerm
+from .kinematics import Kinematics
+from .solvers.backends import INF, QPBackend, QPResult, SolveStatus, make_backend
+from .tasks.base import LeastSquaresTerm, Task, is_identity_weight
+
+MODES = ("strict", "soft")
+
+
+@dataclass
+class Level:
+    """One priority level: equality tasks with weights, and inequality terms (with slack).
+
+    Attributes:
+        tasks: Equality tasks of the level.
+        weights: Scalar weight per task within the level (default 1).
+        inequalities: Inequality terms of the level; their violation is a
+            slack penalized at this level.
+        name: Label for reports (default ``"level k"``).
+    """
+
+    tasks: list[Task] = field(default_factory=list)
+    weights: list[float] | None = None
+    inequalities: list[InequalityTerm] = field(default_factory=list)
+    name: str | None = None
+
+    def __post_init__(self):
+        self.tasks = list(self.tasks)
+        self.inequalities = list(self.inequalities)
+        if self.weights is None:
+            self.weights = [1.0] * len(self.tasks)
+        self.weights = [float(w) for w in self.weights]
+        if len(self.weights) != len(self.tasks):
+            raise InvalidParameterError(f"level {self.name!r}: {len(self.weights)} weights for {len(self.tasks)} tasks")
+        bad = [w for w in self.weights if not np.isfinite(w) or w < 0]
+        if bad:
+            raise InvalidParameterError(f"level {self.name!r}: task weights must be finite and >= 0, got {bad}")
+
+
+class LevelReport(NamedTuple):
+    """What one level achieved.
+
+    Attributes:
+        name: Level label.
+        status: Status of the level's QP (strict) or of the single QP (soft).
+        residual: ‖M_k q̈ − r_k‖ of the level's weighted task rows at the final q̈
+            (task acceleration units; 0 for a level without equality tasks).
+        slack: Largest slack of the level's inequality rows (0 if none or all satisfied).
+        cost: ``Σ w_i ½‖A_i q̈ − b_i‖²_{W_i}`` of the level's tasks at the final q̈.
+        free_dof: Dimension of the space the level could still move in (strict mode).
+    """
+
+    name: str
+    status: SolveStatus
+    residual: float
+    slack: float
+    cost: float
+    free_dof: int
+
+
+class StackOutput(NamedTuple):
+    """Result of one stack step.
+
+    Attributes:
+        qdd: Joint accelerations (rad/s²), never NaN; if level k fails, the
+            solution of the levels above it is kept (zeros if level 1 fails).
+        status: OPTIMAL if every QP was, else the first non-optimal status.
+        levels: One :class:`LevelReport` per level.
+        terms: Every equality task's term at this step, by name.
+        inequalities: Every inequality term's rows at this step, by name (hard ones included).
+        mode: ``"strict"`` or ``"soft"``.
+    """
+
+    qdd: np.ndarray
+    status: SolveStatus
+    levels: list[LevelReport]
+    terms: dict[str, LeastSquaresTerm]
+    inequalities: dict[str, LinearInequality]
+    mode: str
+
+    @property
+    def ok(self) -> bool:
+        """True if every QP was solved to optimality."""
+        return self.status is SolveStatus.OPTIMAL
+
+
+def _as_level(item, index: int) -> Level:
+    if isinstance(item, Level):
+        if item.name is None:
+            item.name = f"level {index}"
+        return item
+    if isinstance(item, (Task, InequalityTerm)):
+        item = [item]
+    items = list(item)
+    tasks = [t for t in items if isinstance(t, Task)]
+    ineqs = [t for t in items if isinstance(t, InequalityTerm)]
+    other = [t for t in items if not isinstance(t, (Task, InequalityTerm))]
+    if other:
+        raise InvalidParameterError(f"level {index} holds objects that are neither tasks nor inequality terms: {other}")
+    return Level(tasks, None, ineqs, f"level {index}")
+
+
+def _one_sided(ineq: LinearInequality) -> tuple[np.ndarray, np.ndarray]:
+    """Rows ``G x ≤ h`` equivalent to ``lower ≤ C x ≤ upper`` (infinite sides dropped)."""
+    hi = ineq.upper < INF
+    lo = ineq.lower > -INF
+    G = np.vstack([ineq.C[hi], -ineq.C[lo]])
+    h = np.concatenate([ineq.upper[hi], -ineq.lower[lo]])
+    return G, h
+
+
+class TaskStack:
+    """Prioritized task stack on one robot; ``step`` solves it in soft or strict mode.
+
+    Args:
+        robot: The :class:`~taskstack.robots.RobotModel` (its kinematics is
+            updated once per :meth:`step`).
+        levels: Highest priority first. Each item is a :class:`Level`, a
+            task, an inequality term, or a sequence of tasks/terms.
+        hard: Inequality terms that hold in every QP (joint bounds, hard
+            collision rows).
+        mode: ``"strict"`` (default) or ``"soft"``.
+        level_weights: Soft mode's scalar weight per level; default
+            ``1e-3^(k−1)``: each level 1000× below the one above.
+        solver: qpsolvers name or back-end (``"proxqp"`` default).
+        epsilon: Regularization ε on ‖q̈‖² in every QP.
+        rank_tol: Relative singular-value threshold of the lock rank.
+        **settings: Back-end settings (e.g. ``eps_abs``).
+
+    Raises:
+        InvalidParameterError: an empty stack, a level without tasks or
+            inequality terms, the same task (or name) twice, a task for a
+            different robot size, an unknown mode.
+    """
+
+    def __init__(self, robot, levels: Sequence, *, hard: Iterable[InequalityTerm] = (), mode: str = "strict",
+                 level_weights: Sequence[float] | None = None, solver: str | QPBackend = "proxqp",
+                 epsilon: float = 1e-6, rank_tol: float = 1e-6, **settings):
+        levels = list(levels) if not isinstance(levels, (Task, InequalityTerm, Level)) else [levels]
+        if not levels:
+            raise InvalidParameterError("a task stack needs at least one level, got none")
+        self.robot = robot
+        self.nv = robot.nv
+        self.levels = [_as_level(item, k + 1) for k, item in enumerate(levels)]
+        for lvl in self.levels:
+            if not lvl.tasks and not lvl.inequalities:
+                raise InvalidParameterError(f"{lvl.name} has no tasks and no inequality terms")
+        self.hard = list(hard)
+        for h in self.hard:
+            if not isinstance(h, InequalityTerm):
+                raise InvalidParameterError(f"hard constraints must be inequality terms, got {h!r}")
+        everything = [t for lvl in self.levels for t in lvl.tasks + lvl.inequalities] + self.hard
+        seen_ids: set[int] = set()
+        seen_names: set[str] = set()
+        for t in everything:
+            if id(t) in seen_ids or t.name in seen_names:
+                raise InvalidParameterError(f"task {t.name!r} appears twice in the stack; each task may appear once")
+            seen_ids.add(id(t))
+            seen_names.add(t.name)
+            if t.nv != robot.nv:
+                raise InvalidParameterError(f"{t.name!r} has nv={t.nv}, robot {robot.name!r} has nv={robot.nv}")
+        self.mode = self._check_mode(mode)
+        K = len(self.levels)
+        if level_weights is None:
+            level_weights = [1e-3 ** k for k in range(K)]
+        if len(level_weights) != K:
+            raise InvalidParameterError(f"got {len(level_weights)} level weights for {K} levels")
+        self.level_weights = [as_scalar(f"level_weights[{k}]", w, minimum=0.0) for k, w in enumerate(level_weights)]
+        self.epsilon = as_scalar("epsilon", epsilon, minimum=0.0, strict=True)
+        self.rank_tol = as_scalar("rank_tol", rank_tol, minimum=0.0, strict=True)
+        self._solver_spec = solver
+        self._settings = settings
+        # One persistent back-end per strict level (warm starts stay meaningful), one for soft.
+        self._backends: dict[object, QPBackend] = {}
+
+    @staticmethod
+    def _check_mode(mode: str) -> str:
+        if mode not in MODES:
+            raise InvalidParameterError(f"unknown mode {mode!r}; valid modes: {', '.join(MODES)}")
+        return mode
+
+    def _backend(self, key) -> QPBackend:
+        b = self._backends.get(key)
+        if b is None:
+            b = self._backends[key] = make_backend(self._solver_spec, **self._settings) \
+                if not isinstance(self._solver_spec, QPBackend) else self._solver_spec
+        return b
+
+    @property
+    def tasks(self) -> list[Task]:
+        """Every equality task, level by level."""
+        return [t for lvl in self.levels for t in lvl.tasks]
+
+    # ------------------------------------------------------------------ step
+    def step(self, q, v, mode: str | None = None) -> StackOutput:
+        """Update kinematics at the measured (q, v) once and solve the stack."""
+        kin = self.robot.kinematics
+        kin.update(q, v)
+        return self.solve(kin, mode)
+
+    def solve(self, kin: Kinematics, mode: str | None = None) -> StackOutput:
+        """Solve at already-updated kinematics (lets a caller share one update between stacks)."""
+        mode = self.mode if mode is None else self._check_mode(mode)
+        terms: dict[str, LeastSquaresTerm] = {}
+        ineqs: dict[str, LinearInequality] = {}
+        rows = []  # per level: (M, r) weighted rows, (G, h) one-sided inequality rows
+        for lvl in self.levels:
+            Ms, rs = [], []
+            for w, task in zip(lvl.weights, lvl.tasks):
+                term = task.compute(kin)
+                terms[task.name] = term
+                if w == 0.0:
+                    continue
+                if is_identity_weight(term.sqrt_W):
+                    LA, Lb = term.A, term.b
+                else:
+                    LA, Lb = term.sqrt_W @ term.A, term.sqrt_W @ term.b
+                if w != 1.0:
+                    sw = np.sqrt(w)
+                    LA, Lb = sw * LA, sw * Lb
+                Ms.append(LA)
+                rs.append(Lb)
+            M = np.vstack(Ms) if Ms else np.zeros((0, self.nv))
+            r = np.concatenate(rs) if rs else np.zeros(0)
+            Gs, hs = [], []
+            for term in lvl.inequalities:
+                rowset = term.compute(kin)
+                ineqs[term.name] = rowset
+                G, h = _one_sided(rowset)
+                Gs.append(G)
+                hs.append(h)
+            G = np.vstack(Gs) if Gs else np.zeros((0, self.nv))
+            h = np.concatenate(hs) if hs else np.zeros(0)
+            rows.append((M, r, G, h))
+        hard_rows = []
+        box_lo = np.full(self.nv, -np.inf)
+        box_hi = np.full(self.nv, np.inf)
+        for term in self.hard:
+            rowset = term.compute(kin)
+            ineqs[term.name] = rowset
+            hard_rows.append(rowset)
+            if term.is_box:
+                box_lo = np.maximum(box_lo, rowset.lower)
+                box_hi = np.minimum(box_hi, rowset.upper)
+        if hard_rows:
+            Ch = np.vstack([h.C for h in hard_rows])
+            lh = np.concatenate([h.lower for h in hard_rows])
+            uh = np.concatenate([h.upper for h in hard_rows])
+        else:
+            Ch, lh, uh = None, None, None
+        if mode == "soft":
+            x, statuses, slacks = self._solve_soft(rows, Ch, lh, uh)
+            free = [self.nv] * len(rows)
+        else:
+            x, statuses, slacks, free = self._solve_strict(rows, Ch, lh, uh)
+        # Hard box rows (joint bounds) are projected exactly: removes solver-tolerance violations.
+        if np.isfinite(box_lo).any() or np.isfinite(box_hi).any():
+            ok_box = box_lo <= box_hi
+            x = np.where(ok_box, np.clip(x, box_lo, box_hi), x)
+        reports = []
+        for k, (lvl, (M, r, G, h)) in enumerate(zip(self.levels, rows)):
+            # M, r are the level's weighted rows, so ½‖M x − r‖² is Σ w_i ½‖A_i x − b_i‖²_{W_i}.
+            residual = float(np.linalg.norm(M @ x - r)) if M.shape[0] else 0.0
+            reports.append(LevelReport(lvl.name, statuses[k], residual, slacks[k], 0.5 * residual * residual, free[k]))
+        status = next((s for s in statuses if s is not SolveStatus.OPTIMAL), SolveStatus.OPTIMAL)
+        return StackOutput(x, status, reports, terms, ineqs, mode)
+
+    # ------------------------------------------------------------------ soft
+    def _solve_soft(self, rows, Ch, lh, uh):
+        nv = self.nv
+        m_s = [G.shape[0] for (_, _, G, _) in rows]
+        ns = sum(m_s)
+        n = nv + ns
+        H = np.zeros((n, n))
+        g = np.zeros(n)
+        H[:nv, :nv] = self.epsilon * np.eye(nv)
+        G_all, h_all = [], []
+        offset = nv
+        for w, (M, r, G, h), ms in zip(self.level_weights, rows, m_s):
+            if M.shape[0] and w > 0:
+                H[:nv, :nv] += w * (M.T @ M)
+                g[:nv] -= w * (M.T @ r)
+            if ms:
+                H[offset:offset + ms, offset:offset + ms] = max(w, self.epsilon) * np.eye(ms)
+                block = np.zeros((ms, n))
+                block[:, :nv] = G
+                block[:, offset:offset + ms] = -np.eye(ms)
+                G_all.append(block)
+                h_all.append(h)
+            offset += ms
+        C, lo, hi = self._stack_rows(Ch, lh, uh, G_all, h_all, n, nv)
+        res = self._backend("soft").solve(H, g, None, None, C, lo, hi)
+        x = res.x[:nv]
+        slacks, offset = [], nv
+        for ms in m_s:
+            slacks.append(float(max(0.0, res.x[offset:offset + ms].max())) if ms else 0.0)
+            offset += ms
+        return x, [res.status] * len(rows), slacks
+
+    @staticmethod
+    def _stack_rows(Ch, lh, uh, G_blocks, h_blocks, n, nv, Z=None, x_hat=None):
+        """Stack hard rows (in x or z space) and one-sided rows into ``lo ≤ C y ≤ hi``."""
+        Cs, los, his = [], [], []
+        if Ch is not None:
+            if Z is None:
+                Cz = np.zeros((Ch.shape[0], n))
+                Cz[:, :nv] = Ch
+                Cs.append(Cz)
+                los.append(lh)
+                his.append(uh)
+            else:
+                base = Ch @ x_hat
+                Cz = np.zeros((Ch.shape[0], n))
+                Cz[:, :Z.shape[1]] = Ch @ Z
+                Cs.append(Cz)
+                los.append(lh - base)
+                his.append(uh - base)
+        for G, h in zip(G_blocks, h_blocks):
+            Cs.append(G)
+            los.append(np.full(G.shape[0], -np.inf))
+            his.append(h)
+        if not Cs:
+            return None, None, None
+        return np.vstack(Cs), np.concatenate(los), np.concatenate(his)
+
+    # ---------------------------------------------------------------- strict
+    def _solve_strict(self, rows, Ch, lh, uh):
+        nv = self.nv
+        eps = self.epsilon
+        x_hat = np.zeros(nv)
+        Z = None  # orthonormal basis of the still-free directions; None means the identity
+        nz = nv
+        locks_G: list[np.ndarray] = []  # inequality locks of the levels above, in x space
+        locks_h: list[np.ndarray] = []
+        statuses, slacks, free = [], [], []
+        last = len(rows) - 1
+        for k, (M, r, G, h) in enumerate(rows):
+            free.append(nz)
+            ms = G.shape[0]
+            if nz == 0:
+                # Nothing left to move: the level gets what the levels above left it.
+                statuses.append(SolveStatus.OPTIMAL)
+                viol = np.maximum(G @ x_hat - h, 0.0) if ms else None
+                slacks.append(float(viol.max()) if ms else 0.0)
+                if ms:
+                    locks_G.append(G)
+                    locks_h.append(h + viol)
+                continue
+            n = nz + ms
+            MZ = M if Z is None else M @ Z
+            gram = MZ.T @ MZ  # also the lock's Gram matrix: its eigenvectors give the nullspace
+            H = np.zeros((n, n))
+            H[:nz, :nz] = gram
+            H[np.arange(nz), np.arange(nz)] += eps  # ε‖x̂ + Zz‖² with ZᵀZ = I
+            g = np.zeros(n)
+            if k == 0:
+                g[:nz] = -(MZ.T @ r)
+            else:
+                g[:nz] = MZ.T @ (M @ x_hat - r) + eps * (Z.T @ x_hat)
+            if ms:
+                H[nz:, nz:] = np.eye(ms)
+            blocks, rhs = [], []
+            for Gj, hj in zip(locks_G, locks_h):
+                B = np.zeros((Gj.shape[0], n))
+                B[:, :nz] = Gj if Z is None else Gj @ Z
+                blocks.append(B)
+                rhs.append(hj - Gj @ x_hat)
+            if ms:
+                B = np.zeros((ms, n))
+                B[:, :nz] = G if Z is None else G @ Z
+                B[:, nz:] = -np.eye(ms)
+                blocks.append(B)
+                rhs.append(h - G @ x_hat)
+            C, lo, hi = self._stack_rows(Ch, lh, uh, blocks, rhs, n, nv, Z, x_hat)
+            res = self._backend(k).solve(H, g, None, None, C, lo, hi)
+            statuses.append(res.status)
+            if not res.ok:
+                # Keep what the levels above achieved; this level adds no locks.
+                slacks.append(0.0)
+                continue
+            z = res.x[:nz]
+            x_hat = x_hat + (z if Z is None else Z @ z)
+            if ms:
+                slack = np.maximum(res.x[nz:], 0.0)
+                slacks.append(float(slack.max()))
+                locks_G.append(G)
+                locks_h.append(h + slack)
+            else:
+                slacks.append(0.0)
+            if k < last and MZ.shape[0]:
+                Z = self._nullspace(gram, Z)
+                nz = nv if Z is None else Z.shape[1]
+        return x_hat, statuses, slacks, free
+
+    def _nullspace(self, gram: np.ndarray, Z: np.ndarray | None) -> np.ndarray:
+        """``Z · N`` with N an orthonormal basis of the nullspace of the lock ``M Z`` (from its Gram matrix).
+
+        The eigenvalues of ``(MZ)ᵀ(MZ)`` are the squared singular values σ²
+        of ``MZ``; a direction is locked when ``σ > rank_tol · max(1, σ_max)``.
+        (Eigen's self-adjoint solver on the small Gram matrix is several times
+        cheaper than a LAPACK SVD call from Python; squaring limits the
+        resolvable σ to about 1e-8 σ_max, which is why ``rank_tol`` defaults to 1e-6.)
+        """
+        es = eigenpy.SelfAdjointEigenSolver(gram)
+        lam = np.asarray(es.eigenvalues()).reshape(-1)  # ascending
+        vecs = np.asarray(es.eigenvectors()).reshape(gram.shape)
+        sigma_max = np.sqrt(max(lam[-1], 0.0))
+        threshold = (self.rank_tol * max(1.0, sigma_max)) ** 2
+        n_free = int(np.searchsorted(lam, threshold, side="right"))
+        N = vecs[:, :n_free]
+        return N if Z is None else Z @ N
