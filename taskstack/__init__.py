@@ -29,6 +29,19 @@ from .inequalities import InequalityTerm, JointBounds, PointHalfSpace
 from .kinematics import FrameState, Kinematics, SpatialFrameState
 from .robots import KNOWN_ROBOTS, RobotModel, example_robot_data_share, load_robot
 from .stack import Level, LevelReport, StackOutput, TaskStack
+from .switching import (
+    Command,
+    Condition,
+    DistanceAbove,
+    DistanceBelow,
+    ErrorBelow,
+    SwitchEvent,
+    SwitchingController,
+    SwitchOutput,
+    TimeElapsed,
+    Transition,
+    UnknownPhaseError,
+)
 from .simulation import TaskLog, Trajectory, integrate, simulate
 from .solvers import QPResult, SoftWeightedSolver, SolveStatus, available_solvers, make_backend
 from .tasks import (

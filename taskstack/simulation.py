@@ -51,6 +51,10 @@ class Trajectory:
         tasks: Per-task logs by task name.
         q_final, v_final: State after the last step.
         dt: Control period (s).
+        extra: ``{"phase": [...]}`` with the active phase per step for a
+            switching controller; empty otherwise.
+
+    A task's log holds NaN at steps where the task was not active.
     """
 
     t: np.ndarray
@@ -88,7 +92,9 @@ def simulate(
     """Run ``controller`` on the double integrator for ``duration`` s at period ``dt`` s.
 
     Args:
-        controller: Anything with ``robot`` and ``step(q, v) -> ControlOutput``.
+        controller: Anything with ``robot`` and ``step(q, v)`` returning an output
+            with ``qdd``, ``status`` and ``terms`` (:class:`~taskstack.SoftController`,
+            :class:`~taskstack.TaskStack`, :class:`~taskstack.SwitchingController`).
         q0, v0: Initial state (v0 defaults to zero).
         dt: Control period (s); 0.01 is 100 Hz.
         duration: Simulated time (s).
@@ -107,6 +113,7 @@ def simulate(
     QDD = np.empty((n_steps, robot.nv))
     status: list[SolveStatus] = []
     logs: dict[str, TaskLog] = {}
+    phases: list[str] = []
     steps = range(n_steps)
     if progress:
         from tqdm import tqdm
@@ -119,13 +126,18 @@ def simulate(
         out = controller.step(q, v)
         Q[k], V[k], QDD[k] = q, v, out.qdd
         status.append(out.status)
+        phase = getattr(out, "phase", None)
+        if phase is not None:
+            phases.append(phase)
         for name, term in out.terms.items():
             log = logs.get(name)
-            if log is None:
+            if log is None:  # NaN marks the steps where a task was not active (switching)
                 m = term.error.shape[0]
-                log = logs[name] = TaskLog(np.empty((n_steps, m)), np.empty((n_steps, m)), np.empty(n_steps))
+                log = logs[name] = TaskLog(np.full((n_steps, m), np.nan), np.full((n_steps, m), np.nan),
+                                           np.full(n_steps, np.nan))
             log.error[k] = term.error
             log.error_rate[k] = term.error_rate
             log.cost[k] = term.cost(out.qdd)
         q, v = integrate(robot.model, q, v, out.qdd, dt)
-    return Trajectory(T, Q, V, QDD, status, logs, q, v, dt)
+    extra = {"phase": phases} if phases else {}
+    return Trajectory(T, Q, V, QDD, status, logs, q, v, dt, extra)
