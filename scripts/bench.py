@@ -8,6 +8,9 @@ not timed) after a warm-up, and reports the median in microseconds.
 Cases:
     ur5_task_points     the reference case of DESIGN.md section 5: UR5, 3 task points on tool0, soft.
     panda_pose_posture  Panda, pose as 3 task points on panda_hand + posture, soft.
+    panda_strict3       Panda, strict hierarchy: pose (3 task points) > elbow position > posture,
+                        joint bounds hard.
+    panda_soft3         the same terms in soft mode (level weights 1, 1e-3, 1e-6).
 
 Usage::
 
@@ -55,9 +58,29 @@ def _panda_pose_posture(solver: str):
     return ts.SoftController(robot, [pose, posture], weights=[1.0, 1e-2], solver=solver), q0
 
 
+def _panda_three_levels(mode: str):
+    def build(solver: str):
+        robot = ts.load_robot("panda")
+        q0 = np.array([0.0, -0.4, 0.0, -2.2, 0.0, 1.9, 0.8])
+        kin = robot.update(q0)
+        hand = kin.frame(robot.frame_id("panda_hand"))
+        elbow = kin.frame(robot.frame_id("panda_link4"))
+        pose = ts.PoseTask(robot, "panda_hand", pin.SE3(hand.rotation, hand.position + np.array([0.15, 0.2, -0.1])),
+                           length=0.1, kp=10.0)
+        elbow_task = ts.PositionTask(robot, "panda_link4", elbow.position + np.array([0.0, 0.1, 0.05]), kp=5.0)
+        posture = ts.PostureTask(robot, q0, kp=1.0)
+        bounds = ts.JointBounds(robot, dt=0.01)
+        stack = ts.TaskStack(robot, [pose, elbow_task, posture], hard=[bounds], mode=mode, solver=solver)
+        return stack, q0
+
+    return build
+
+
 CASES: dict[str, Callable] = {
     "ur5_task_points": _ur5_task_points,
     "panda_pose_posture": _panda_pose_posture,
+    "panda_strict3": _panda_three_levels("strict"),
+    "panda_soft3": _panda_three_levels("soft"),
 }
 
 

@@ -98,7 +98,9 @@ def as_psd_matrix(name: str, value, size: int) -> np.ndarray:
 def psd_sqrt(mat: np.ndarray) -> np.ndarray:
     """Return ``L`` with ``Lᵀ L = mat`` for a symmetric PSD matrix (eigen-decomposition)."""
     w, u = np.linalg.eigh(mat)
-    w = np.clip(w, 0.0, None)
+    # Round-off leaves ~1e-16 where a mask zeroed a direction; its square root (1e-8) would
+    # leak weight into the free direction, so eigenvalues that small are exact zeros.
+    w[w < 1e-12 * max(1.0, float(np.abs(w).max()))] = 0.0
     return (u * np.sqrt(w)).T
 
 

@@ -137,6 +137,10 @@ class JointBounds(InequalityTerm):
         self.v_max = v_lim
         self.a_max = a_lim
         self._ad2 = (a_lim * self.dt) ** 2
+        self._a_dt = a_lim * self.dt
+        self._two_a = 2.0 * a_lim
+        self._inv_dt = 1.0 / self.dt
+        self._q_is_v = model.nq == nv and bool(np.all(self._q_index == np.arange(nv)))
         self._eye = np.eye(nv)
 
     def joint_positions(self, q: np.ndarray) -> np.ndarray:
@@ -148,19 +152,22 @@ class JointBounds(InequalityTerm):
 
     def bounds(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Lower and upper bounds on q̈ (rad/s²) at state (q, v), each shape (nv,)."""
-        dt, a, ad2 = self.dt, self.a_max, self._ad2
-        qj = self.joint_positions(q)
-        inv_dt = 1.0 / dt
-        lower = np.maximum(-a, (-self.v_max - v) * inv_dt)
-        upper = np.minimum(a, (self.v_max - v) * inv_dt)
-        # v⁺ ≤ −a δt + √(a²δt² + 2a (q_max − q)) (and symmetric below); past a bound: return in one step.
+        a, inv_dt, a_dt = self.a_max, self._inv_dt, self._a_dt
+        qj = q if self._q_is_v else self.joint_positions(q)
         room_hi = self.q_max - qj  # inf for unbounded joints: the row is then inactive
         room_lo = qj - self.q_min
-        with np.errstate(invalid="ignore"):
-            v_hi = np.where(room_hi >= 0, np.sqrt(ad2 + 2 * a * np.maximum(room_hi, 0.0)) - a * dt, room_hi * inv_dt)
-            v_lo = np.where(room_lo >= 0, a * dt - np.sqrt(ad2 + 2 * a * np.maximum(room_lo, 0.0)), -room_lo * inv_dt)
-        np.minimum(upper, (v_hi - v) * inv_dt, out=upper)
-        np.maximum(lower, (v_lo - v) * inv_dt, out=lower)
+        if room_hi.min() >= 0.0 and room_lo.min() >= 0.0:
+            # v⁺ ≤ √(a²δt² + 2a (q_max − q)) − a δt, and symmetrically from below.
+            v_hi = np.sqrt(self._two_a * room_hi + self._ad2) - a_dt
+            v_lo = a_dt - np.sqrt(self._two_a * room_lo + self._ad2)
+        else:  # past a bound: return in one step, the collapse below limits it to ±a
+            with np.errstate(invalid="ignore"):
+                v_hi = np.where(room_hi >= 0, np.sqrt(self._two_a * np.maximum(room_hi, 0.0) + self._ad2) - a_dt,
+                                room_hi * inv_dt)
+                v_lo = np.where(room_lo >= 0, a_dt - np.sqrt(self._two_a * np.maximum(room_lo, 0.0) + self._ad2),
+                                -room_lo * inv_dt)
+        upper = np.minimum(np.minimum(self.v_max, v_hi) - v, a_dt) * inv_dt
+        lower = np.maximum(np.maximum(-self.v_max, v_lo) - v, -a_dt) * inv_dt
         bad = lower > upper
         if bad.any():
             # Not viable: brake as hard as allowed toward the inside of the bounds.

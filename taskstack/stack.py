@@ -222,6 +222,7 @@ class TaskStack:
         self._settings = settings
         # One persistent back-end per strict level (warm starts stay meaningful), one for soft.
         self._backends: dict[object, QPBackend] = {}
+        self._eyes: dict[int, np.ndarray] = {}
 
     @staticmethod
     def _check_mode(mode: str) -> str:
@@ -248,30 +249,59 @@ class TaskStack:
         kin.update(q, v)
         return self.solve(kin, mode)
 
+    def _plan(self, terms_by_level) -> None:
+        """Lay out every level's weighted task rows in one buffer (level k: rows ``_slices[k]``)."""
+        sizes = [[t.A.shape[0] for t in lvl_terms] for lvl_terms in terms_by_level]
+        m_total = sum(map(sum, sizes))
+        self._B = np.zeros((m_total, self.nv))
+        self._r = np.zeros(m_total)
+        self._slices, self._task_slices = [], []
+        start = 0
+        for lvl_sizes in sizes:
+            lvl_start = start
+            ts_ = []
+            for m in lvl_sizes:
+                ts_.append(slice(start, start + m))
+                start += m
+            self._slices.append(slice(lvl_start, start))
+            self._task_slices.append(ts_)
+        self._sizes = sizes
+        # Soft mode's row weights: level weight w_k on every row of level k.
+        self._row_level_weight = np.concatenate(
+            [np.full(sl.stop - sl.start, w) for sl, w in zip(self._slices, self.level_weights)]) if m_total else np.zeros(0)
+        self._level_starts = np.array([sl.start for sl in self._slices])
+
     def solve(self, kin: Kinematics, mode: str | None = None) -> StackOutput:
         """Solve at already-updated kinematics (lets a caller share one update between stacks)."""
         mode = self.mode if mode is None else self._check_mode(mode)
         terms: dict[str, LeastSquaresTerm] = {}
         ineqs: dict[str, LinearInequality] = {}
-        rows = []  # per level: (M, r) weighted rows, (G, h) one-sided inequality rows
+        terms_by_level = []
         for lvl in self.levels:
-            Ms, rs = [], []
-            for w, task in zip(lvl.weights, lvl.tasks):
+            lvl_terms = []
+            for task in lvl.tasks:
                 term = task.compute(kin)
                 terms[task.name] = term
-                if w == 0.0:
-                    continue
+                lvl_terms.append(term)
+            terms_by_level.append(lvl_terms)
+        if getattr(self, "_sizes", None) != [[t.A.shape[0] for t in lt] for lt in terms_by_level]:
+            self._plan(terms_by_level)
+        B, r_all = self._B, self._r
+        # Weighted rows √w_i L_i A_i, √w_i L_i b_i, written in place.
+        for lvl, lvl_terms, slices in zip(self.levels, terms_by_level, self._task_slices):
+            for w, term, sl in zip(lvl.weights, lvl_terms, slices):
                 if is_identity_weight(term.sqrt_W):
-                    LA, Lb = term.A, term.b
+                    B[sl] = term.A
+                    r_all[sl] = term.b
                 else:
-                    LA, Lb = term.sqrt_W @ term.A, term.sqrt_W @ term.b
+                    np.matmul(term.sqrt_W, term.A, out=B[sl])
+                    np.matmul(term.sqrt_W, term.b, out=r_all[sl])
                 if w != 1.0:
                     sw = np.sqrt(w)
-                    LA, Lb = sw * LA, sw * Lb
-                Ms.append(LA)
-                rs.append(Lb)
-            M = np.vstack(Ms) if Ms else np.zeros((0, self.nv))
-            r = np.concatenate(rs) if rs else np.zeros(0)
+                    B[sl] *= sw
+                    r_all[sl] *= sw
+        level_ineqs = []
+        for lvl in self.levels:
             Gs, hs = [], []
             for term in lvl.inequalities:
                 rowset = term.compute(kin)
@@ -279,62 +309,77 @@ class TaskStack:
                 G, h = _one_sided(rowset)
                 Gs.append(G)
                 hs.append(h)
-            G = np.vstack(Gs) if Gs else np.zeros((0, self.nv))
-            h = np.concatenate(hs) if hs else np.zeros(0)
-            rows.append((M, r, G, h))
+            if Gs:
+                level_ineqs.append((np.vstack(Gs), np.concatenate(hs)))
+            else:
+                level_ineqs.append(None)
         hard_rows = []
-        box_lo = np.full(self.nv, -np.inf)
-        box_hi = np.full(self.nv, np.inf)
+        box = None
         for term in self.hard:
             rowset = term.compute(kin)
             ineqs[term.name] = rowset
             hard_rows.append(rowset)
             if term.is_box:
-                box_lo = np.maximum(box_lo, rowset.lower)
-                box_hi = np.minimum(box_hi, rowset.upper)
-        if hard_rows:
+                box = (rowset.lower, rowset.upper) if box is None else \
+                    (np.maximum(box[0], rowset.lower), np.minimum(box[1], rowset.upper))
+        if len(hard_rows) == 1:
+            Ch, lh, uh = hard_rows[0]
+        elif hard_rows:
             Ch = np.vstack([h.C for h in hard_rows])
             lh = np.concatenate([h.lower for h in hard_rows])
             uh = np.concatenate([h.upper for h in hard_rows])
         else:
             Ch, lh, uh = None, None, None
         if mode == "soft":
-            x, statuses, slacks = self._solve_soft(rows, Ch, lh, uh)
-            free = [self.nv] * len(rows)
+            x, statuses, slacks = self._solve_soft(level_ineqs, Ch, lh, uh)
+            free = [self.nv] * len(self.levels)
         else:
-            x, statuses, slacks, free = self._solve_strict(rows, Ch, lh, uh)
-        # Hard box rows (joint bounds) are projected exactly: removes solver-tolerance violations.
-        if np.isfinite(box_lo).any() or np.isfinite(box_hi).any():
-            ok_box = box_lo <= box_hi
-            x = np.where(ok_box, np.clip(x, box_lo, box_hi), x)
+            x, statuses, slacks, free = self._solve_strict(level_ineqs, Ch, lh, uh)
+        if box is not None:
+            # Hard box rows (joint bounds) are projected exactly: removes solver-tolerance violations.
+            lo, hi = box
+            x = np.where(lo <= hi, np.minimum(np.maximum(x, lo), hi), x)
+        # Per-level residual ‖M_k x − r_k‖ of the weighted rows: ½‖·‖² is the level's cost.
+        res = B.dot(x)
+        res -= r_all
+        res *= res
+        sq = np.add.reduceat(res, self._level_starts) if res.size else np.zeros(len(self.levels))
         reports = []
-        for k, (lvl, (M, r, G, h)) in enumerate(zip(self.levels, rows)):
-            # M, r are the level's weighted rows, so ½‖M x − r‖² is Σ w_i ½‖A_i x − b_i‖²_{W_i}.
-            residual = float(np.linalg.norm(M @ x - r)) if M.shape[0] else 0.0
-            reports.append(LevelReport(lvl.name, statuses[k], residual, slacks[k], 0.5 * residual * residual, free[k]))
+        for k, (lvl, sl) in enumerate(zip(self.levels, self._slices)):
+            sq_k = float(sq[k]) if sl.stop > sl.start else 0.0
+            reports.append(LevelReport(lvl.name, statuses[k], float(np.sqrt(sq_k)), slacks[k], 0.5 * sq_k, free[k]))
         status = next((s for s in statuses if s is not SolveStatus.OPTIMAL), SolveStatus.OPTIMAL)
         return StackOutput(x, status, reports, terms, ineqs, mode)
 
     # ------------------------------------------------------------------ soft
-    def _solve_soft(self, rows, Ch, lh, uh):
+    def _solve_soft(self, level_ineqs, Ch, lh, uh):
         nv = self.nv
-        m_s = [G.shape[0] for (_, _, G, _) in rows]
+        B, r_all, d = self._B, self._r, self._row_level_weight
+        m_s = [0 if li is None else li[0].shape[0] for li in level_ineqs]
         ns = sum(m_s)
+        Bw = B * d[:, None]
+        if ns == 0:
+            H = Bw.T.dot(B)
+            H.flat[:: nv + 1] += self.epsilon
+            g = -Bw.T.dot(r_all)
+            res = self._backend("soft").solve(H, g, None, None, Ch, lh, uh)
+            return res.x, [res.status] * len(level_ineqs), [0.0] * len(level_ineqs)
         n = nv + ns
         H = np.zeros((n, n))
         g = np.zeros(n)
-        H[:nv, :nv] = self.epsilon * np.eye(nv)
+        H[:nv, :nv] = Bw.T.dot(B)
+        H[np.arange(nv), np.arange(nv)] += self.epsilon
+        g[:nv] = -Bw.T.dot(r_all)
         G_all, h_all = [], []
         offset = nv
-        for w, (M, r, G, h), ms in zip(self.level_weights, rows, m_s):
-            if M.shape[0] and w > 0:
-                H[:nv, :nv] += w * (M.T @ M)
-                g[:nv] -= w * (M.T @ r)
+        for w, li, ms in zip(self.level_weights, level_ineqs, m_s):
             if ms:
-                H[offset:offset + ms, offset:offset + ms] = max(w, self.epsilon) * np.eye(ms)
+                G, h = li
+                idx = np.arange(offset, offset + ms)
+                H[idx, idx] = max(w, self.epsilon)
                 block = np.zeros((ms, n))
                 block[:, :nv] = G
-                block[:, offset:offset + ms] = -np.eye(ms)
+                block[np.arange(ms), idx] = -1.0
                 G_all.append(block)
                 h_all.append(h)
             offset += ms
@@ -345,36 +390,41 @@ class TaskStack:
         for ms in m_s:
             slacks.append(float(max(0.0, res.x[offset:offset + ms].max())) if ms else 0.0)
             offset += ms
-        return x, [res.status] * len(rows), slacks
+        return x, [res.status] * len(level_ineqs), slacks
 
     @staticmethod
     def _stack_rows(Ch, lh, uh, G_blocks, h_blocks, n, nv, Z=None, x_hat=None):
         """Stack hard rows (in x or z space) and one-sided rows into ``lo ≤ C y ≤ hi``."""
         Cs, los, his = [], [], []
         if Ch is not None:
-            if Z is None:
-                Cz = np.zeros((Ch.shape[0], n))
-                Cz[:, :nv] = Ch
-                Cs.append(Cz)
+            if n == nv and Z is None and x_hat is None:
+                Cs.append(Ch)  # x space, no slack columns
                 los.append(lh)
                 his.append(uh)
             else:
-                base = Ch @ x_hat
                 Cz = np.zeros((Ch.shape[0], n))
-                Cz[:, :Z.shape[1]] = Ch @ Z
+                nz = nv if Z is None else Z.shape[1]
+                Cz[:, :nz] = Ch if Z is None else Ch.dot(Z)
                 Cs.append(Cz)
-                los.append(lh - base)
-                his.append(uh - base)
+                if x_hat is None:
+                    los.append(lh)
+                    his.append(uh)
+                else:
+                    base = Ch.dot(x_hat)
+                    los.append(lh - base)
+                    his.append(uh - base)
         for G, h in zip(G_blocks, h_blocks):
             Cs.append(G)
             los.append(np.full(G.shape[0], -np.inf))
             his.append(h)
         if not Cs:
             return None, None, None
+        if len(Cs) == 1:
+            return Cs[0], los[0], his[0]
         return np.vstack(Cs), np.concatenate(los), np.concatenate(his)
 
     # ---------------------------------------------------------------- strict
-    def _solve_strict(self, rows, Ch, lh, uh):
+    def _solve_strict(self, level_ineqs, Ch, lh, uh):
         nv = self.nv
         eps = self.epsilon
         x_hat = np.zeros(nv)
@@ -383,45 +433,49 @@ class TaskStack:
         locks_G: list[np.ndarray] = []  # inequality locks of the levels above, in x space
         locks_h: list[np.ndarray] = []
         statuses, slacks, free = [], [], []
-        last = len(rows) - 1
-        for k, (M, r, G, h) in enumerate(rows):
+        last = len(level_ineqs) - 1
+        for k, (sl, li) in enumerate(zip(self._slices, level_ineqs)):
+            M, r = self._B[sl], self._r[sl]
+            G, h = li if li is not None else (None, None)
             free.append(nz)
-            ms = G.shape[0]
+            ms = 0 if G is None else G.shape[0]
             if nz == 0:
                 # Nothing left to move: the level gets what the levels above left it.
                 statuses.append(SolveStatus.OPTIMAL)
-                viol = np.maximum(G @ x_hat - h, 0.0) if ms else None
+                viol = np.maximum(G.dot(x_hat) - h, 0.0) if ms else None
                 slacks.append(float(viol.max()) if ms else 0.0)
                 if ms:
                     locks_G.append(G)
                     locks_h.append(h + viol)
                 continue
             n = nz + ms
-            MZ = M if Z is None else M @ Z
-            gram = MZ.T @ MZ  # also the lock's Gram matrix: its eigenvectors give the nullspace
-            H = np.zeros((n, n))
-            H[:nz, :nz] = gram
-            H[np.arange(nz), np.arange(nz)] += eps  # ε‖x̂ + Zz‖² with ZᵀZ = I
-            g = np.zeros(n)
+            MZ = M if Z is None else M.dot(Z)
+            gram = MZ.T.dot(MZ)  # also the lock's Gram matrix: its eigenvectors give the nullspace
             if k == 0:
-                g[:nz] = -(MZ.T @ r)
+                g_z = -MZ.T.dot(r)  # x̂ = 0
             else:
-                g[:nz] = MZ.T @ (M @ x_hat - r) + eps * (Z.T @ x_hat)
+                g_z = MZ.T.dot(M.dot(x_hat) - r) + eps * (x_hat if Z is None else Z.T.dot(x_hat))
             if ms:
-                H[nz:, nz:] = np.eye(ms)
+                H = np.zeros((n, n))
+                H[:nz, :nz] = gram
+                H[np.arange(n), np.arange(n)] += np.concatenate([np.full(nz, eps), np.ones(ms)])
+                g = np.concatenate([g_z, np.zeros(ms)])
+            else:
+                H = gram + eps * self._eye(nz)  # ε‖x̂ + Zz‖² with ZᵀZ = I
+                g = g_z
             blocks, rhs = [], []
             for Gj, hj in zip(locks_G, locks_h):
                 B = np.zeros((Gj.shape[0], n))
-                B[:, :nz] = Gj if Z is None else Gj @ Z
+                B[:, :nz] = Gj if Z is None else Gj.dot(Z)
                 blocks.append(B)
-                rhs.append(hj - Gj @ x_hat)
+                rhs.append(hj - Gj.dot(x_hat))
             if ms:
                 B = np.zeros((ms, n))
-                B[:, :nz] = G if Z is None else G @ Z
+                B[:, :nz] = G if Z is None else G.dot(Z)
                 B[:, nz:] = -np.eye(ms)
                 blocks.append(B)
-                rhs.append(h - G @ x_hat)
-            C, lo, hi = self._stack_rows(Ch, lh, uh, blocks, rhs, n, nv, Z, x_hat)
+                rhs.append(h - G.dot(x_hat))
+            C, lo, hi = self._stack_rows(Ch, lh, uh, blocks, rhs, n, nv, Z, None if k == 0 else x_hat)
             res = self._backend(k).solve(H, g, None, None, C, lo, hi)
             statuses.append(res.status)
             if not res.ok:
@@ -429,7 +483,7 @@ class TaskStack:
                 slacks.append(0.0)
                 continue
             z = res.x[:nz]
-            x_hat = x_hat + (z if Z is None else Z @ z)
+            x_hat = x_hat + (z if Z is None else Z.dot(z))
             if ms:
                 slack = np.maximum(res.x[nz:], 0.0)
                 slacks.append(float(slack.max()))
@@ -441,6 +495,12 @@ class TaskStack:
                 Z = self._nullspace(gram, Z)
                 nz = nv if Z is None else Z.shape[1]
         return x_hat, statuses, slacks, free
+
+    def _eye(self, n: int) -> np.ndarray:
+        eye = self._eyes.get(n)
+        if eye is None:
+            eye = self._eyes[n] = np.eye(n)
+        return eye
 
     def _nullspace(self, gram: np.ndarray, Z: np.ndarray | None) -> np.ndarray:
         """``Z · N`` with N an orthonormal basis of the nullspace of the lock ``M Z`` (from its Gram matrix).
@@ -458,4 +518,4 @@ class TaskStack:
         threshold = (self.rank_tol * max(1.0, sigma_max)) ** 2
         n_free = int(np.searchsorted(lam, threshold, side="right"))
         N = vecs[:, :n_free]
-        return N if Z is None else Z @ N
+        return N if Z is None else Z.dot(N)

@@ -69,12 +69,16 @@ class QPBackend(ABC):
     """One QP solver. Subclasses implement :meth:`_solve`; :meth:`solve` checks inputs and outputs.
 
     Attributes:
-        unconstrained_first: With inequality rows and no equality rows, first
-            solve ``H x = −g`` (H is positive definite with ε > 0) and return
-            that minimizer if it satisfies every row exactly — it is then the
-            constrained optimum too (convexity). This is the first iteration
-            of a dual active-set method; it saves the solver call on steps
-            where no bound is active. Set False to always call the solver.
+        unconstrained_first: Without equality rows, first solve ``H x = −g``
+            by Cholesky (H is positive definite with ε > 0) and return that
+            minimizer if it satisfies every inequality row exactly — it is
+            then the constrained optimum too (convexity); a QP without rows is
+            just that linear system. This is the first iteration of a dual
+            active-set method. Besides saving the solver call on steps where
+            no bound is active, it is exact where an iterative solver is not:
+            with curvature ε in directions no task sees, a dual-residual stop
+            at ``eps_abs`` leaves x off by up to ``eps_abs / ε`` there. Set
+            False to always call the solver.
     """
 
     name: str = ""
@@ -88,7 +92,9 @@ class QPBackend(ABC):
         Back-ends receive None for absent blocks and finite bounds.
         """
         n = g.shape[0]
-        # One reduction per array: a NaN or inf entry makes its sum non-finite.
+        # One reduction per array: a NaN or inf entry makes its sum non-finite. Bounds may hold
+        # ±inf (one-sided rows), so for them only NaN counts (a lower bound of +inf is caught as
+        # infeasible below).
         total = H.sum() + g.sum()
         if A is not None and A.shape[0]:
             total += A.sum() + b.sum()
@@ -96,23 +102,32 @@ class QPBackend(ABC):
             A = b = None
         if C is not None and C.shape[0]:
             m = C.shape[0]
-            l = np.full(m, -INF) if l is None else np.clip(l, -INF, INF)  # noqa: E741
-            u = np.full(m, INF) if u is None else np.clip(u, -INF, INF)
-            total += C.sum() + l.sum() + u.sum()  # bounds were clipped: only NaN is left to catch
+            l = np.full(m, -np.inf) if l is None else l  # noqa: E741
+            u = np.full(m, np.inf) if u is None else u
+            total += C.sum()
+            if math.isnan(l.sum()) or math.isnan(u.sum()):
+                total = math.nan
         else:
             C = l = u = None  # noqa: E741
         if not math.isfinite(total):
             return QPResult(np.zeros(n), SolveStatus.NON_FINITE_INPUT, 0, "non-finite entry in H, g, A, b, C, l or u")
-        if C is not None and np.any(l > u):
-            i = int(np.argmax(l > u))
-            return QPResult(np.zeros(n), SolveStatus.INFEASIBLE, 0, f"inequality row {i} has lower {l[i]:.6g} > upper {u[i]:.6g}")
-        if C is not None and A is None and self.unconstrained_first:
+        if A is None and self.unconstrained_first:
             llt = eigenpy.LLT(H)
-            x0 = llt.solve(-g).reshape(-1) if llt.info() == eigenpy.ComputationInfo.Success else None
-            if x0 is not None and math.isfinite(x0.sum()):
-                cx = C @ x0
-                if (cx <= u).all() and (cx >= l).all():
-                    return QPResult(x0, SolveStatus.OPTIMAL, 0, "")
+            if llt.info() == eigenpy.ComputationInfo.Success:
+                x0 = llt.solve(-g).reshape(-1)
+                if math.isfinite(x0.sum()):
+                    if C is None:
+                        return QPResult(x0, SolveStatus.OPTIMAL, 0, "")
+                    cx = C.dot(x0)
+                    if (cx <= u).all() and (cx >= l).all():
+                        return QPResult(x0, SolveStatus.OPTIMAL, 0, "")
+        if C is not None:
+            bad = l > u
+            if bad.any():
+                i = int(np.argmax(bad))
+                return QPResult(np.zeros(n), SolveStatus.INFEASIBLE, 0, f"inequality row {i} has lower {l[i]:.6g} > upper {u[i]:.6g}")
+            l = np.clip(l, -INF, INF)  # noqa: E741  (proxqp and daqp take large finite bounds)
+            u = np.clip(u, -INF, INF)
         try:
             result = self._solve(H, g, A, b, C, l, u)
         except Exception as exc:  # solver-specific exceptions become a status, never a crash mid-control
@@ -126,6 +141,56 @@ class QPBackend(ABC):
     @abstractmethod
     def _solve(self, H, g, A, b, C, l, u) -> QPResult:  # noqa: E741
         """Back-end specific solve on validated, finite inputs."""
+
+
+def _polish(H, g, A, b, C, l, u, x, z, tol: float = 1e-7):  # noqa: E741
+    """Refine an iterative solution by solving the KKT system of its active set exactly.
+
+    Rows of C with a non-zero multiplier (or within ``tol`` of a bound) are
+    taken as equalities at that bound, together with A x = b; the KKT system
+    ``[H Eᵀ; E 0] [x; λ] = [−g; e]`` is solved by least squares. The polished
+    point is kept only if it satisfies every row (to 1e-10) and lowers the
+    KKT residual; otherwise the solver's own ``x`` is returned. Removes the
+    ``eps_abs / ε`` error of an iterative stop along weakly curved directions.
+    """
+    rows, rhs = [], []
+    if A is not None:
+        rows.append(A)
+        rhs.append(b)
+    if C is not None:
+        cx = C.dot(x)
+        at_u = (z > 0) | (np.abs(cx - u) <= tol * (1.0 + np.abs(u)))
+        at_l = ~at_u & ((z < 0) | (np.abs(cx - l) <= tol * (1.0 + np.abs(l))))
+        if at_u.any():
+            rows.append(C[at_u])
+            rhs.append(u[at_u])
+        if at_l.any():
+            rows.append(C[at_l])
+            rhs.append(l[at_l])
+    n = x.shape[0]
+    if rows:
+        E = np.vstack(rows)
+        e = np.concatenate(rhs)
+        m = E.shape[0]
+        K = np.zeros((n + m, n + m))
+        K[:n, :n] = H
+        K[:n, n:] = E.T
+        K[n:, :n] = E
+        sol = np.linalg.lstsq(K, np.concatenate([-g, e]), rcond=None)[0]
+    else:
+        sol = np.linalg.solve(H, -g)
+    xp = sol[:n]
+    if not np.all(np.isfinite(xp)):
+        return x
+    if A is not None and np.abs(A.dot(xp) - b).max() > 1e-10 * (1.0 + np.abs(b).max()):
+        return x
+    if C is not None:
+        cxp = C.dot(xp)
+        if (cxp > u + 1e-10 * (1.0 + np.abs(u))).any() or (cxp < l - 1e-10 * (1.0 + np.abs(l))).any():
+            return x
+    # Keep the polished point only if it is at least as good for the objective.
+    f = lambda y: 0.5 * y.dot(H.dot(y)) + g.dot(y)  # noqa: E731
+    return xp if f(xp) <= f(x) + 1e-12 * (1.0 + abs(f(x))) else x
 
 
 class ProxQPBackend(QPBackend):
@@ -155,6 +220,10 @@ class ProxQPBackend(QPBackend):
             qp.settings.eps_abs = self.eps_abs
             qp.settings.eps_rel = 0.0
             qp.settings.max_iter = self.max_iter
+            # The dual-infeasibility test flags directions with ‖H d‖ ≤ eps_dual_inf ‖d‖; with the
+            # default 1e-4 it declares QPs regularized by ε = 1e-6 "unbounded". Our H ≥ εI > 0
+            # is strictly convex, so only a far smaller threshold is meaningful.
+            qp.settings.eps_dual_inf = 1e-12
             qp.settings.initial_guess = self._proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
             qp.settings.verbose = False
             self._problems[key] = qp
@@ -173,7 +242,8 @@ class ProxQPBackend(QPBackend):
         status = info.status
         out = self._proxqp.QPSolverOutput
         if status == out.PROXQP_SOLVED:
-            return QPResult(qp.results.x.copy(), SolveStatus.OPTIMAL, int(info.iter))
+            x = _polish(H, g, A, b, C, l, u, qp.results.x.copy(), qp.results.z)
+            return QPResult(x, SolveStatus.OPTIMAL, int(info.iter))
         # A failed solve leaves a bad warm start behind: start the next one cold.
         self._initialized.discard(key)
         self._problems.pop(key, None)

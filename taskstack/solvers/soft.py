@@ -53,7 +53,7 @@ class SoftWeightedSolver:
             if is_identity_weight(term.sqrt_W):
                 LA, Lb = term.A, term.b
             else:
-                LA, Lb = term.sqrt_W @ term.A, term.sqrt_W @ term.b
+                LA, Lb = term.sqrt_W.dot(term.A), term.sqrt_W.dot(term.b)
             if w != 1.0:
                 sw = np.sqrt(w)
                 LA, Lb = sw * LA, sw * Lb
@@ -63,9 +63,9 @@ class SoftWeightedSolver:
             return self._reg.copy(), np.zeros(self.nv)
         M = rows[0] if len(rows) == 1 else np.vstack(rows)
         r = rhs[0] if len(rhs) == 1 else np.concatenate(rhs)
-        H = M.T @ M
+        H = M.T.dot(M)
         H += self._reg
-        g = M.T @ r
+        g = M.T.dot(r)
         np.negative(g, out=g)
         return H, g
 

@@ -43,12 +43,12 @@ class LeastSquaresTerm(NamedTuple):
 
     def residual(self, qdd: np.ndarray) -> np.ndarray:
         """Unweighted residual ``A q̈ − b`` (task acceleration units)."""
-        return self.A @ qdd - self.b
+        return self.A.dot(qdd) - self.b
 
     def cost(self, qdd: np.ndarray) -> float:
         """Value of ``½ ‖A q̈ − b‖²_W`` at ``qdd``."""
-        r = self.sqrt_W @ (self.A @ qdd - self.b)
-        return 0.5 * float(r @ r)
+        r = self.sqrt_W.dot(self.A.dot(qdd) - self.b)
+        return 0.5 * float(r.dot(r))
 
 
 _counter = itertools.count()

@@ -153,18 +153,24 @@ class _FrameTargetMixin:
     """Target given as a frame D (pose, orientation): references from :func:`rigid_point_references`."""
 
     target_offsets: np.ndarray
+    #: Whether a bare 3×3 rotation is a complete target (orientation-only tasks).
+    accepts_rotation = False
 
     def set_target(self, target, linear_velocity=None, angular_velocity=None, linear_acceleration=None, angular_acceleration=None) -> None:
         """Target frame ᴬH_D (``pin.SE3`` or 4×4) and its motion in A.
 
         Args:
-            target: Target pose; for orientation-only tasks a 3×3 rotation is accepted too.
+            target: Target pose (``pin.SE3`` or 4×4); orientation-only tasks also accept a 3×3 rotation.
             linear_velocity: ȯ_D, velocity of D's origin (m/s).
             angular_velocity: ω_D (rad/s).
             linear_acceleration: ö_D (m/s²).
             angular_acceleration: ω̇_D (rad/s²).
         """
         if not isinstance(target, pin.SE3) and np.shape(target) == (3, 3):
+            if not self.accepts_rotation:
+                raise InvalidParameterError(
+                    f"{type(self).__name__} needs a full pose target (pin.SE3 or 4x4); a 3x3 rotation has no position"
+                )
             target = pin.SE3(as_rotation("target rotation", target), np.zeros(3))
         pose = _as_se3("target", target)
         self.target = pose
@@ -211,6 +217,8 @@ class OrientationTask(_FrameTargetMixin, TaskPoints):
         target: Target rotation ᴬR_D (3×3) or pose (its translation is ignored).
         points, length: as in :class:`PoseTask`.
     """
+
+    accepts_rotation = True
 
     def __init__(self, robot, frame, target, *, points=None, length=0.1, kp=1.0, kd=None, weight=1.0, name=None):
         pts = _default_axis_points(as_scalar("length", length, minimum=0.0, strict=True)) if points is None else np.asarray(points, dtype=float)

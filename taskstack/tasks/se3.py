@@ -91,7 +91,7 @@ class SE3Task(Task):
         err_body = pin.log6(B.actInv(D)).vector
         cross = pin.Motion(v_B).cross(pin.Motion(v_D)).vector
         desired = (
-            self.kp * (B.toActionMatrix() @ err_body)
+            self.kp * B.toActionMatrix().dot(err_body)
             + self.kd * (v_D - v_B)
             + self.target_acceleration
             - cross

@@ -56,7 +56,7 @@ _SKEW_T[0, 7] = 1.0  # [2,1] =  s_x
 
 def stacked_skew(s: np.ndarray) -> np.ndarray:
     """Stack the cross-product matrices of the rows of ``s`` (N, 3) into a (3N, 3) array."""
-    return (s @ _SKEW_T).reshape(-1, 3)
+    return s.dot(_SKEW_T).reshape(-1, 3)
 
 
 def per_point_matrices(name: str, value, n_points: int) -> np.ndarray:
@@ -264,15 +264,15 @@ class TaskPoints(Task):
         G[:, :nv] = fs.jacobian
         G[:, nv] = fs.velocity
         G[:, nv + 1] = fs.classical_drift
-        K = (self._lever @ G).reshape(self.n_points, 3, nv + 2)  # P_i [J | v | c], in F
+        K = self._lever.dot(G).reshape(self.n_points, 3, nv + 2)  # P_i [J | v | c], in F
         # ω × (ω × r_i) = (ω·r_i) ω − |ω|² r_i: the part of a_i that P_i c misses.
         omega = fs.velocity[3:]
-        K[:, :, nv + 1] += np.outer(self.points @ omega, omega) - (omega @ omega) * self.points
+        K[:, :, nv + 1] += np.outer(self.points.dot(omega), omega) - omega.dot(omega) * self.points
         K = rot @ K  # every point's block, rotated into A
         A = K[:, :, :nv].reshape(3 * self.n_points, nv)
         xd = K[:, :, nv]
         drift = K[:, :, nv + 1]
-        x = self.points @ rot.T
+        x = self.points.dot(rot.T)
         if self._all_absolute:
             x += fs.position
         elif self._any_absolute:
@@ -292,8 +292,8 @@ class TaskPoints(Task):
         ed = (xd - self._ref_vel).ravel()
         # d̈* − a = −K_p e − K_d ė + d̈ − a
         b = self._ref_acc_flat - drift.ravel()
-        b -= self._kp_big @ e
-        b -= self._kd_big @ ed
+        b -= self._kp_big.dot(e)
+        b -= self._kd_big.dot(ed)
         if self._mask_frame_id is not None:
             sqrt_W = self._sqrt_w_in_world(kin.frame(self._mask_frame_id).rotation)
             W = sqrt_W.T @ sqrt_W

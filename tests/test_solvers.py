@@ -1,0 +1,337 @@
+"""QP back-ends and the soft-weighted solve (DESIGN.md section 3).
+
+The reference solutions here are computed independently of every back-end:
+a KKT solve for equality-only problems, and exhaustive active-set enumeration
+for problems with two-sided inequalities (exact for small strictly convex QPs).
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import taskstack as ts
+
+BACKENDS = ["proxqp", "quadprog", "daqp"]
+
+
+# --------------------------------------------------------------------------- reference solutions
+def kkt_solve(H, g, A, b):
+    """Minimizer of ½xᵀHx + gᵀx s.t. Ax = b from the KKT system."""
+    n, m = H.shape[0], A.shape[0]
+    K = np.block([[H, A.T], [A, np.zeros((m, m))]])
+    return np.linalg.solve(K, np.concatenate([-g, b]))[:n]
+
+
+def enumerate_active_sets(H, g, A, b, C, lo, hi, tol=1e-9):
+    """Exact minimizer of a small strictly convex QP by trying every (inactive, lower, upper) assignment.
+
+    The optimum is the equality-constrained minimizer for its own active set,
+    so the feasible candidate with the lowest objective is the optimum.
+    Returns (x, number of active inequality rows).
+    """
+    best, best_f, best_active = None, np.inf, 0
+    for choice in itertools.product((None, "lo", "hi"), repeat=C.shape[0]):
+        rows = [A] + [C[i : i + 1] for i, c in enumerate(choice) if c]
+        rhs = [b] + [np.array([lo[i] if c == "lo" else hi[i]]) for i, c in enumerate(choice) if c]
+        Aeq, beq = np.vstack(rows), np.concatenate(rhs)
+        if np.linalg.matrix_rank(Aeq) < Aeq.shape[0]:
+            continue
+        x = kkt_solve(H, g, Aeq, beq)
+        if np.all(C @ x >= lo - tol) and np.all(C @ x <= hi + tol):
+            f = 0.5 * x @ H @ x + g @ x
+            if f < best_f:
+                best, best_f, best_active = x, f, sum(c is not None for c in choice)
+    return best, best_active
+
+
+def random_qp(seed, n=6, n_eq=2, n_in=4):
+    """A well-conditioned strictly convex QP with equalities and two-sided inequalities, some of them active."""
+    rng = np.random.default_rng(seed)
+    M = rng.standard_normal((n, n))
+    H = M @ M.T + np.eye(n)
+    g = 5.0 * rng.standard_normal(n)
+    A = rng.standard_normal((n_eq, n))
+    x_feasible = rng.standard_normal(n)
+    b = A @ x_feasible
+    C = rng.standard_normal((n_in, n))
+    lo = C @ x_feasible - rng.uniform(0.05, 0.5, n_in)
+    hi = C @ x_feasible + rng.uniform(0.05, 0.5, n_in)
+    return H, g, A, b, C, lo, hi
+
+
+def term(A, b, W=None):
+    """A LeastSquaresTerm with weight W (default identity)."""
+    W = np.eye(A.shape[0]) if W is None else W
+    w, U = np.linalg.eigh(W)
+    sqrt_W = (U * np.sqrt(np.clip(w, 0.0, None))).T
+    return ts.LeastSquaresTerm(A, b, W, sqrt_W, np.zeros(A.shape[0]), np.zeros(A.shape[0]))
+
+
+# --------------------------------------------------------------------------- agreement
+@pytest.mark.parametrize("seed", range(5))
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_backend_solves_equality_constrained_qp(solver, seed):
+    """With equality constraints only, every back-end returns the KKT solution to 1e-6."""
+    H, g, A, b, _, _, _ = random_qp(seed)
+    result = ts.make_backend(solver).solve(H, g, A=A, b=b)
+    assert result.status is ts.SolveStatus.OPTIMAL
+    np.testing.assert_allclose(result.x, kkt_solve(H, g, A, b), atol=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(5))
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_backend_solves_qp_with_two_sided_inequalities(solver, seed):
+    """With equalities and active two-sided inequalities, every back-end returns the exact optimum to 1e-6."""
+    H, g, A, b, C, lo, hi = random_qp(seed)
+    expected, n_active = enumerate_active_sets(H, g, A, b, C, lo, hi)
+    assert n_active >= 1, "the problem must exercise the inequalities"
+    result = ts.make_backend(solver).solve(H, g, A=A, b=b, C=C, l=lo, u=hi)
+    assert result.status is ts.SolveStatus.OPTIMAL
+    np.testing.assert_allclose(result.x, expected, atol=1e-6)
+
+
+def test_backend_accepts_one_sided_rows_with_infinite_bounds():
+    """±inf bounds mark one-sided rows: x0 ≤ -1 alone, with the unconstrained optimum at x0 = 0, is active at -1."""
+    H, g = np.eye(3), np.zeros(3)
+    C = np.eye(3)[:1]
+    for solver in BACKENDS:
+        result = ts.make_backend(solver).solve(H, g, C=C, l=np.array([-np.inf]), u=np.array([-1.0]))
+        assert result.status is ts.SolveStatus.OPTIMAL, solver
+        np.testing.assert_allclose(result.x, [-1.0, 0.0, 0.0], atol=1e-6)
+
+
+# --------------------------------------------------------------------------- failures
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_contradictory_inequalities_are_not_optimal_and_return_zeros(solver):
+    """x0 ≤ −1 and x0 ≥ 1 cannot both hold: the status is not OPTIMAL and x is all zeros (never NaN)."""
+    n = 4
+    H, g = np.eye(n) + 0.1, np.ones(n)
+    row = np.eye(n)[:1]
+    C = np.vstack([row, row])
+    result = ts.make_backend(solver).solve(H, g, C=C, l=np.array([-np.inf, 1.0]), u=np.array([-1.0, np.inf]))
+    assert result.status is not ts.SolveStatus.OPTIMAL
+    assert np.all(np.isfinite(result.x))
+    np.testing.assert_array_equal(result.x, np.zeros(n))
+
+
+@pytest.mark.parametrize("solver", ["quadprog", "daqp"])
+def test_active_set_backends_report_contradictory_inequalities_as_infeasible(solver):
+    """The active-set back-ends detect x0 ≤ −1, x0 ≥ 1 as INFEASIBLE (proxqp only reports MAX_ITERATIONS)."""
+    n = 4
+    row = np.eye(n)[:1]
+    result = ts.make_backend(solver).solve(
+        np.eye(n), np.ones(n), C=np.vstack([row, row]), l=np.array([-np.inf, 1.0]), u=np.array([-1.0, np.inf])
+    )
+    assert result.status is ts.SolveStatus.INFEASIBLE
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_contradictory_equalities_are_infeasible_and_return_zeros(solver):
+    """x0 = 0 and x0 = 1: INFEASIBLE, x all zeros."""
+    n = 4
+    row = np.eye(n)[:1]
+    result = ts.make_backend(solver).solve(np.eye(n), np.ones(n), A=np.vstack([row, row]), b=np.array([0.0, 1.0]))
+    assert result.status is ts.SolveStatus.INFEASIBLE
+    np.testing.assert_array_equal(result.x, np.zeros(n))
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_row_with_lower_above_upper_is_infeasible(solver):
+    """A single row with l > u is infeasible, and the message names the row's bounds."""
+    result = ts.make_backend(solver).solve(np.eye(2), np.zeros(2), C=np.eye(2)[:1], l=np.array([1.0]), u=np.array([-1.0]))
+    assert result.status is ts.SolveStatus.INFEASIBLE
+    assert "row 0" in result.message
+    np.testing.assert_array_equal(result.x, np.zeros(2))
+
+
+@pytest.mark.parametrize("where", ["H", "g", "A", "C"])
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_non_finite_input_is_reported_not_solved(solver, where):
+    """A NaN in H, g, A or C gives NON_FINITE_INPUT and x = 0."""
+    n = 3
+    data = {"H": np.eye(n), "g": np.ones(n), "A": np.ones((1, n)), "b": np.zeros(1), "C": np.eye(n), "l": -np.ones(n), "u": np.ones(n)}
+    data[where] = data[where].copy()
+    data[where].flat[0] = np.nan
+    result = ts.make_backend(solver).solve(**data)
+    assert result.status is ts.SolveStatus.NON_FINITE_INPUT
+    np.testing.assert_array_equal(result.x, np.zeros(n))
+
+
+# --------------------------------------------------------------------------- proxqp warm start
+def test_proxqp_same_problem_twice_gives_same_solution():
+    """The persistent, warm-started proxqp problem returns the same solution when solved twice, no slower the second time."""
+    backend = ts.make_backend("proxqp")
+    H, g, A, b, C, lo, hi = random_qp(11)
+    first = backend.solve(H, g, A=A, b=b, C=C, l=lo, u=hi)
+    second = backend.solve(H, g, A=A, b=b, C=C, l=lo, u=hi)
+    assert first.ok and second.ok
+    np.testing.assert_allclose(second.x, first.x, atol=1e-9)
+    assert second.iterations <= first.iterations
+
+
+def test_proxqp_warm_start_does_not_leak_previous_problem():
+    """After solving one problem, a different one of the same size gets its own solution (same as a fresh back-end)."""
+    warm = ts.make_backend("proxqp")
+    H1, g1, A1, b1, C1, lo1, hi1 = random_qp(21)
+    H2, g2, A2, b2, C2, lo2, hi2 = random_qp(22)
+    warm.solve(H1, g1, A=A1, b=b1, C=C1, l=lo1, u=hi1)
+    result = warm.solve(H2, g2, A=A2, b=b2, C=C2, l=lo2, u=hi2)
+    expected, _ = enumerate_active_sets(H2, g2, A2, b2, C2, lo2, hi2)
+    assert result.ok
+    np.testing.assert_allclose(result.x, expected, atol=1e-6)
+
+
+def test_proxqp_recovers_after_an_infeasible_solve():
+    """An infeasible solve does not poison the next one of the same size."""
+    backend = ts.make_backend("proxqp")
+    n = 4
+    row = np.eye(n)[:1]
+    bad = backend.solve(np.eye(n), np.ones(n), A=np.vstack([row, row]), b=np.array([0.0, 1.0]))
+    good = backend.solve(np.eye(n), np.ones(n), A=np.vstack([row, np.eye(n)[1:2]]), b=np.array([0.0, 1.0]))
+    assert not bad.ok
+    assert good.ok
+    np.testing.assert_allclose(good.x, [0.0, 1.0, -1.0, -1.0], atol=1e-6)
+
+
+# --------------------------------------------------------------------------- soft-weighted solve (eq. 1.10)
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_soft_solve_identity_term_shrinks_by_regularization(solver):
+    """One term A = I, W = I, weight 1: min ½‖x − b‖² + ½ε‖x‖² gives x = b / (1 + ε)."""
+    eps = 0.5
+    b = np.array([1.0, -2.0, 3.0, 0.5])
+    result = ts.SoftWeightedSolver(4, solver=solver, epsilon=eps).solve([term(np.eye(4), b)])
+    assert result.ok
+    np.testing.assert_allclose(result.x, b / (1.0 + eps), atol=1e-8)
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_soft_solve_weighted_term_matches_normal_equations(solver, rng):
+    """A term with weight matrix W and task weight w: x = (w AᵀWA + εI)⁻¹ w AᵀW b."""
+    n, m, w, eps = 5, 4, 2.5, 0.1
+    A = rng.standard_normal((m, n))
+    b = rng.standard_normal(m)
+    L = rng.standard_normal((m, m))
+    W = L @ L.T + 0.1 * np.eye(m)
+    result = ts.SoftWeightedSolver(n, solver=solver, epsilon=eps).solve([term(A, b, W)], [w])
+    expected = np.linalg.solve(w * A.T @ W @ A + eps * np.eye(n), w * A.T @ W @ b)
+    assert result.ok
+    np.testing.assert_allclose(result.x, expected, atol=1e-7)
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_soft_solve_combines_terms_by_weight(solver, rng):
+    """Two terms: x = (Σ w_k A_kᵀW_kA_k + εI)⁻¹ Σ w_k A_kᵀW_k b_k; a zero weight drops a term."""
+    n, eps = 4, 0.05
+    A1, b1 = rng.standard_normal((3, n)), rng.standard_normal(3)
+    A2, b2 = rng.standard_normal((2, n)), rng.standard_normal(2)
+    W2 = np.diag([2.0, 0.0])
+    solver_ = ts.SoftWeightedSolver(n, solver=solver, epsilon=eps)
+    H = 1.0 * A1.T @ A1 + 3.0 * A2.T @ W2 @ A2 + eps * np.eye(n)
+    rhs = 1.0 * A1.T @ b1 + 3.0 * A2.T @ W2 @ b2
+    both = solver_.solve([term(A1, b1), term(A2, b2, W2)], [1.0, 3.0])
+    np.testing.assert_allclose(both.x, np.linalg.solve(H, rhs), atol=1e-7)
+    only_first = solver_.solve([term(A1, b1), term(A2, b2, W2)], [1.0, 0.0])
+    np.testing.assert_allclose(
+        only_first.x, np.linalg.solve(A1.T @ A1 + eps * np.eye(n), A1.T @ b1), atol=1e-7
+    )
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_soft_solve_respects_hard_inequality(solver):
+    """With A = I, the bound x0 ≤ c (c < b0/(1+ε)) clips x0 to c and leaves the other coordinates at b/(1+ε)."""
+    eps = 0.25
+    b = np.array([2.0, -1.0, 0.5])
+    bound = ts.LinearInequality.upper_only(np.eye(3)[:1], [0.3])
+    result = ts.SoftWeightedSolver(3, solver=solver, epsilon=eps).solve([term(np.eye(3), b)], inequalities=[bound])
+    assert result.ok
+    np.testing.assert_allclose(result.x, [0.3, -1.0 / (1 + eps), 0.5 / (1 + eps)], atol=1e-6)
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_soft_solve_respects_hard_equality(solver):
+    """With A = I and the hard constraint x0 + x1 = 0, the optimum is the projection of b/(1+ε) onto that plane."""
+    eps = 0.25
+    b = np.array([2.0, 1.0, 0.5])
+    equality = ts.LinearEquality(np.array([[1.0, 1.0, 0.0]]), np.array([0.0]))
+    result = ts.SoftWeightedSolver(3, solver=solver, epsilon=eps).solve([term(np.eye(3), b)], equalities=[equality])
+    y = b / (1 + eps)
+    assert result.ok
+    np.testing.assert_allclose(result.x, [(y[0] - y[1]) / 2, (y[1] - y[0]) / 2, y[2]], atol=1e-6)
+
+
+# --------------------------------------------------------------------------- regularized redundant least squares
+def redundant_least_squares(seed):
+    """H = JᵀJ + εI, g = −Jᵀb for a 6×7 J (one null direction) and the controller's default ε = 1e-6."""
+    rng = np.random.default_rng(seed)
+    J = 0.1 * rng.standard_normal((6, 7))
+    b = rng.standard_normal(6)
+    return J.T @ J + 1e-6 * np.eye(7), -J.T @ b
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_backend_solves_regularized_redundant_least_squares(solver):
+    """The QP of a task with fewer rows than joints (H ≥ εI, ε = 1e-6) is strictly convex: every back-end solves it.
+
+    Regression: proxqp's default dual-infeasibility threshold (1e-4) declared
+    such QPs "unbounded" (INFEASIBLE) in about 8 of 10 of these cases.
+    """
+    for seed in range(10):
+        H, g = redundant_least_squares(seed)
+        result = ts.make_backend(solver).solve(H, g)
+        assert result.status is ts.SolveStatus.OPTIMAL, f"seed {seed}: {result.status} {result.message}"
+        x = np.linalg.solve(H, -g)
+        objective = lambda y: 0.5 * y @ H @ y + g @ y  # noqa: E731
+        assert objective(result.x) - objective(x) < 1e-9
+
+
+def test_default_controller_tracks_se3_on_redundant_arm_without_failures(panda):
+    """Panda (7 DoF), one SE3Task following a moving pose with its twist, default solver and ε: no step fails (regression, see above)."""
+    q0 = np.array([0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8])
+    panda.update(q0)
+    start = panda.kinematics.spatial_frame(panda.frame_id("panda_hand_tcp")).placement
+    target0 = start * pin.SE3(pin.exp3(np.array([0.05, 0.02, -0.03])), np.array([0.02, -0.02, 0.03]))
+    xi = ts.spatial_twist(target0.translation, [0.05, -0.03, 0.04], [0.1, -0.15, 0.08])
+    task = ts.SE3Task(panda, "panda_hand_tcp", target0, kp=10.0)
+
+    def before_step(t, q, v):
+        task.set_target(pin.exp6(pin.Motion(t * xi)) * target0, twist=xi)
+
+    traj = ts.simulate(ts.SoftController(panda, [task]), q0, duration=1.0, before_step=before_step)
+    assert traj.solver_failures == 0
+
+
+# --------------------------------------------------------------------------- controller plumbing
+def test_controller_step_runs_kinematics_once(ur5):
+    """One SoftController.step with three tasks on three different frames updates the kinematics exactly once."""
+    tasks = [
+        ts.PositionTask(ur5, "tool0", [0.3, 0.1, 0.4]),
+        ts.OrientationTask(ur5, "wrist_2_link", np.eye(3)),
+        ts.SE3Task(ur5, "forearm_link", pin.SE3.Identity()),
+    ]
+    controller = ts.SoftController(ur5, tasks)
+    q = np.array([0.0, -1.2, 1.4, -1.5, -1.5, 0.3])
+    before = ur5.kinematics.update_count
+    out = controller.step(q, np.zeros(6))
+    assert ur5.kinematics.update_count == before + 1
+    assert set(out.terms) == {t.name for t in tasks}
+
+
+def test_controller_step_returns_the_soft_optimum(ur5):
+    """The controller's q̈ is the minimizer of Σ w_k ½‖A_k q̈ − b_k‖²_{W_k} + ½ε‖q̈‖² over the terms it reports."""
+    eps = 1e-3
+    tasks = [ts.PositionTask(ur5, "tool0", [0.3, 0.1, 0.4], kp=5.0, name="p"), ts.PostureTask(ur5, np.zeros(6), name="j")]
+    controller = ts.SoftController(ur5, tasks, weights={"j": 0.1}, epsilon=eps)
+    q, v = np.array([0.0, -1.2, 1.4, -1.5, -1.5, 0.3]), np.full(6, 0.1)
+    out = controller.step(q, v)
+    H = eps * np.eye(6)
+    rhs = np.zeros(6)
+    for name, w in (("p", 1.0), ("j", 0.1)):
+        t = out.terms[name]
+        H += w * t.A.T @ t.W @ t.A
+        rhs += w * t.A.T @ t.W @ t.b
+    assert out.ok
+    np.testing.assert_allclose(out.qdd, np.linalg.solve(H, rhs), atol=1e-6)
