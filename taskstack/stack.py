@@ -43,6 +43,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Iterable, NamedTuple, Sequence
 
+import math
+
 import eigenpy
 import numpy as np
 
@@ -55,6 +57,7 @@ from .solvers.backends import INF, QPBackend, QPResult, SolveStatus, make_backen
 from .tasks.base import LeastSquaresTerm, Task, is_identity_weight
 
 MODES = ("strict", "soft")
+_reduce = np.add.reduce
 
 
 @dataclass
@@ -270,6 +273,7 @@ class TaskStack:
         self._row_level_weight = np.concatenate(
             [np.full(sl.stop - sl.start, w) for sl, w in zip(self._slices, self.level_weights)]) if m_total else np.zeros(0)
         self._level_starts = np.array([sl.start for sl in self._slices])
+        self._level_stops = np.array([sl.stop for sl in self._slices])
 
     def solve(self, kin: Kinematics, mode: str | None = None) -> StackOutput:
         """Solve at already-updated kinematics (lets a caller share one update between stacks)."""
@@ -330,6 +334,10 @@ class TaskStack:
             uh = np.concatenate([h.upper for h in hard_rows])
         else:
             Ch, lh, uh = None, None, None
+        if not self._inputs_finite(level_ineqs, Ch, lh, uh):
+            nan_status = SolveStatus.NON_FINITE_INPUT
+            reports = [LevelReport(lvl.name, nan_status, float("nan"), 0.0, float("nan"), 0) for lvl in self.levels]
+            return StackOutput(np.zeros(self.nv), nan_status, reports, terms, ineqs, mode)
         if mode == "soft":
             x, statuses, slacks = self._solve_soft(level_ineqs, Ch, lh, uh)
             free = [self.nv] * len(self.levels)
@@ -343,13 +351,27 @@ class TaskStack:
         res = B.dot(x)
         res -= r_all
         res *= res
-        sq = np.add.reduceat(res, self._level_starts) if res.size else np.zeros(len(self.levels))
+        cum = np.zeros(res.size + 1)
+        np.cumsum(res, out=cum[1:])
+        sq = cum[self._level_stops] - cum[self._level_starts]  # empty levels give 0
         reports = []
-        for k, (lvl, sl) in enumerate(zip(self.levels, self._slices)):
-            sq_k = float(sq[k]) if sl.stop > sl.start else 0.0
-            reports.append(LevelReport(lvl.name, statuses[k], float(np.sqrt(sq_k)), slacks[k], 0.5 * sq_k, free[k]))
+        for k, lvl in enumerate(self.levels):
+            sq_k = float(sq[k])
+            reports.append(LevelReport(lvl.name, statuses[k], math.sqrt(sq_k), slacks[k], 0.5 * sq_k, free[k]))
         status = next((s for s in statuses if s is not SolveStatus.OPTIMAL), SolveStatus.OPTIMAL)
         return StackOutput(x, status, reports, terms, ineqs, mode)
+
+    def _inputs_finite(self, level_ineqs, Ch, lh, uh) -> bool:
+        """One finiteness check per step over every row the QPs will see (bounds may be ±inf, not NaN)."""
+        total = _reduce(self._B, axis=None) + _reduce(self._r)
+        for li in level_ineqs:
+            if li is not None:
+                total += _reduce(li[0], axis=None) + _reduce(li[1])
+        if Ch is not None:
+            total += _reduce(Ch, axis=None)
+            if math.isnan(_reduce(lh)) or math.isnan(_reduce(uh)):
+                return False
+        return math.isfinite(total)
 
     # ------------------------------------------------------------------ soft
     def _solve_soft(self, level_ineqs, Ch, lh, uh):
@@ -362,7 +384,7 @@ class TaskStack:
             H = Bw.T.dot(B)
             H.flat[:: nv + 1] += self.epsilon
             g = -Bw.T.dot(r_all)
-            res = self._backend("soft").solve(H, g, None, None, Ch, lh, uh)
+            res = self._backend("soft").solve(H, g, None, None, Ch, lh, uh, validate=False)
             return res.x, [res.status] * len(level_ineqs), [0.0] * len(level_ineqs)
         n = nv + ns
         H = np.zeros((n, n))
@@ -384,7 +406,7 @@ class TaskStack:
                 h_all.append(h)
             offset += ms
         C, lo, hi = self._stack_rows(Ch, lh, uh, G_all, h_all, n, nv)
-        res = self._backend("soft").solve(H, g, None, None, C, lo, hi)
+        res = self._backend("soft").solve(H, g, None, None, C, lo, hi, validate=False)
         x = res.x[:nv]
         slacks, offset = [], nv
         for ms in m_s:
@@ -402,17 +424,23 @@ class TaskStack:
                 los.append(lh)
                 his.append(uh)
             else:
-                Cz = np.zeros((Ch.shape[0], n))
                 nz = nv if Z is None else Z.shape[1]
-                Cz[:, :nz] = Ch if Z is None else Ch.dot(Z)
+                if n == nz:  # no slack columns
+                    Cz = Ch if Z is None else Ch.dot(Z)
+                else:
+                    Cz = np.zeros((Ch.shape[0], n))
+                    Cz[:, :nz] = Ch if Z is None else Ch.dot(Z)
                 Cs.append(Cz)
                 if x_hat is None:
                     los.append(lh)
                     his.append(uh)
                 else:
+                    # Relative to x̂ the rows read lh − Ch x̂ ≤ Ch Z z ≤ uh − Ch x̂. The levels above
+                    # may sit on a bound up to their solver's tolerance; widening to include z = 0
+                    # keeps "change nothing" feasible, so a lower level never fails over it.
                     base = Ch.dot(x_hat)
-                    los.append(lh - base)
-                    his.append(uh - base)
+                    los.append(np.minimum(lh - base, 0.0))
+                    his.append(np.maximum(uh - base, 0.0))
         for G, h in zip(G_blocks, h_blocks):
             Cs.append(G)
             los.append(np.full(G.shape[0], -np.inf))
@@ -420,8 +448,18 @@ class TaskStack:
         if not Cs:
             return None, None, None
         if len(Cs) == 1:
-            return Cs[0], los[0], his[0]
-        return np.vstack(Cs), np.concatenate(los), np.concatenate(his)
+            C, lo, hi = Cs[0], los[0], his[0]
+        else:
+            C, lo, hi = np.vstack(Cs), np.concatenate(los), np.concatenate(his)
+        if x_hat is not None:
+            # Rows that the locks made constant (C Z ≈ 0) hold for every z once widened to
+            # include z = 0; drop them — solvers' infeasibility tests misread such rows.
+            keep = np.abs(C).max(axis=1) > 1e-12
+            if not keep.all():
+                if not keep.any():
+                    return None, None, None
+                C, lo, hi = C[keep], lo[keep], hi[keep]
+        return C, lo, hi
 
     # ---------------------------------------------------------------- strict
     def _solve_strict(self, level_ineqs, Ch, lh, uh):
@@ -468,7 +506,7 @@ class TaskStack:
                 B = np.zeros((Gj.shape[0], n))
                 B[:, :nz] = Gj if Z is None else Gj.dot(Z)
                 blocks.append(B)
-                rhs.append(hj - Gj.dot(x_hat))
+                rhs.append(np.maximum(hj - Gj.dot(x_hat), 0.0))  # z = 0 stays feasible (see _stack_rows)
             if ms:
                 B = np.zeros((ms, n))
                 B[:, :nz] = G if Z is None else G.dot(Z)
@@ -476,7 +514,7 @@ class TaskStack:
                 blocks.append(B)
                 rhs.append(h - G.dot(x_hat))
             C, lo, hi = self._stack_rows(Ch, lh, uh, blocks, rhs, n, nv, Z, None if k == 0 else x_hat)
-            res = self._backend(k).solve(H, g, None, None, C, lo, hi)
+            res = self._backend(k).solve(H, g, None, None, C, lo, hi, validate=False)
             statuses.append(res.status)
             if not res.ok:
                 # Keep what the levels above achieved; this level adds no locks.

@@ -65,6 +65,25 @@ class QPResult(NamedTuple):
         return self.status is SolveStatus.OPTIMAL
 
 
+_reduce = np.add.reduce
+
+
+def _all_finite(H, g, A, b, C, l, u) -> bool:  # noqa: E741
+    """One reduction per array: a NaN or inf entry makes its sum non-finite.
+
+    Bounds may hold ±inf (one-sided rows), so for them only NaN counts (a
+    lower bound of +inf is then caught as an infeasible row).
+    """
+    total = _reduce(H, axis=None) + _reduce(g)
+    if A is not None:
+        total += _reduce(A, axis=None) + _reduce(b)
+    if C is not None:
+        total += _reduce(C, axis=None)
+        if math.isnan(_reduce(l)) or math.isnan(_reduce(u)):
+            return False
+    return math.isfinite(total)
+
+
 class QPBackend(ABC):
     """One QP solver. Subclasses implement :meth:`_solve`; :meth:`solve` checks inputs and outputs.
 
@@ -84,32 +103,25 @@ class QPBackend(ABC):
     name: str = ""
     unconstrained_first: bool = True
 
-    def solve(self, H, g, A=None, b=None, C=None, l=None, u=None) -> QPResult:  # noqa: E741
+    def solve(self, H, g, A=None, b=None, C=None, l=None, u=None, *, validate: bool = True) -> QPResult:  # noqa: E741
         """Solve the QP of the module docstring.
 
         ``A``, ``b`` (equalities) and ``C``, ``l``, ``u`` (inequalities) may be
         None or have zero rows; ``l``/``u`` may hold ±inf for one-sided rows.
         Back-ends receive None for absent blocks and finite bounds.
+        ``validate=False`` skips the finiteness check, for callers that
+        checked their inputs already (the task stack checks once per step).
         """
         n = g.shape[0]
-        # One reduction per array: a NaN or inf entry makes its sum non-finite. Bounds may hold
-        # ±inf (one-sided rows), so for them only NaN counts (a lower bound of +inf is caught as
-        # infeasible below).
-        total = H.sum() + g.sum()
-        if A is not None and A.shape[0]:
-            total += A.sum() + b.sum()
-        else:
+        if A is not None and not A.shape[0]:
             A = b = None
         if C is not None and C.shape[0]:
             m = C.shape[0]
             l = np.full(m, -np.inf) if l is None else l  # noqa: E741
             u = np.full(m, np.inf) if u is None else u
-            total += C.sum()
-            if math.isnan(l.sum()) or math.isnan(u.sum()):
-                total = math.nan
         else:
             C = l = u = None  # noqa: E741
-        if not math.isfinite(total):
+        if validate and not _all_finite(H, g, A, b, C, l, u):
             return QPResult(np.zeros(n), SolveStatus.NON_FINITE_INPUT, 0, "non-finite entry in H, g, A, b, C, l or u")
         if A is None and self.unconstrained_first:
             llt = eigenpy.LLT(H)
@@ -126,8 +138,14 @@ class QPBackend(ABC):
             if bad.any():
                 i = int(np.argmax(bad))
                 return QPResult(np.zeros(n), SolveStatus.INFEASIBLE, 0, f"inequality row {i} has lower {l[i]:.6g} > upper {u[i]:.6g}")
-            l = np.clip(l, -INF, INF)  # noqa: E741  (proxqp and daqp take large finite bounds)
-            u = np.clip(u, -INF, INF)
+            # Row equilibration (exact): unit max-norm rows. Rows scaled down to ~1e-5 by a
+            # nullspace projection otherwise fool the solvers' infeasibility tests.
+            scale = np.abs(C).max(axis=1)
+            scale[scale == 0.0] = 1.0
+            inv = 1.0 / scale
+            C = C * inv[:, None]
+            l = np.clip(l * inv, -INF, INF)  # noqa: E741  (proxqp and daqp take large finite bounds)
+            u = np.clip(u * inv, -INF, INF)
         try:
             result = self._solve(H, g, A, b, C, l, u)
         except Exception as exc:  # solver-specific exceptions become a status, never a crash mid-control
