@@ -45,7 +45,10 @@ from .switching import (
 from .simulation import TaskLog, Trajectory, integrate, simulate
 from .solvers import QPResult, SoftWeightedSolver, SolveStatus, available_solvers, make_backend
 from .tasks import (
+    DEFAULT_CAMERAS,
+    CameraMount,
     DirectionTask,
+    GazeTask,
     LeastSquaresTerm,
     LineTask,
     OrientationTask,
@@ -58,6 +61,7 @@ from .tasks import (
     SE3Task,
     Task,
     TaskPoints,
+    default_camera,
     spatial_acceleration,
     spatial_twist,
 )

@@ -1,6 +1,7 @@
 """Equality-type task terms on q̈ (DESIGN.md section 2)."""
 
 from .base import LeastSquaresTerm, Task
+from .gaze import DEFAULT_CAMERAS, CameraMount, GazeTask, default_camera
 from .posture import PostureTask
 from .reach import (
     DirectionTask,
@@ -29,6 +30,10 @@ __all__ = [
     "DirectionTask",
     "SE3Task",
     "PostureTask",
+    "GazeTask",
+    "CameraMount",
+    "DEFAULT_CAMERAS",
+    "default_camera",
     "spatial_twist",
     "spatial_acceleration",
     "collinear",
