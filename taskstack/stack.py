@@ -493,14 +493,17 @@ class TaskStack:
                 g_z = -MZ.T.dot(r)  # x̂ = 0
             else:
                 g_z = MZ.T.dot(M.dot(x_hat) - r) + eps * (x_hat if Z is None else Z.T.dot(x_hat))
+            shift = 0.0
             if ms:
                 H = np.zeros((n, n))
                 H[:nz, :nz] = gram
                 H[np.arange(n), np.arange(n)] += np.concatenate([np.full(nz, eps), np.ones(ms)])
                 g = np.concatenate([g_z, np.zeros(ms)])
             else:
-                H = gram + eps * self._eye(nz)  # ε‖x̂ + Zz‖² with ZᵀZ = I
+                H = gram
+                H.flat[:: nz + 1] += eps  # ε‖x̂ + Zz‖² with ZᵀZ = I; in place: gram now holds +εI
                 g = g_z
+                shift = eps
             blocks, rhs = [], []
             for Gj, hj in zip(locks_G, locks_h):
                 B = np.zeros((Gj.shape[0], n))
@@ -530,7 +533,7 @@ class TaskStack:
             else:
                 slacks.append(0.0)
             if k < last and MZ.shape[0]:
-                Z = self._nullspace(gram, Z)
+                Z = self._nullspace(gram, Z, shift)
                 nz = nv if Z is None else Z.shape[1]
         return x_hat, statuses, slacks, free
 
@@ -540,20 +543,25 @@ class TaskStack:
             eye = self._eyes[n] = np.eye(n)
         return eye
 
-    def _nullspace(self, gram: np.ndarray, Z: np.ndarray | None) -> np.ndarray:
+    def _nullspace(self, gram: np.ndarray, Z: np.ndarray | None, shift: float = 0.0) -> np.ndarray:
         """``Z · N`` with N an orthonormal basis of the nullspace of the lock ``M Z`` (from its Gram matrix).
 
         The eigenvalues of ``(MZ)ᵀ(MZ)`` are the squared singular values σ²
-        of ``MZ``; a direction is locked when ``σ > rank_tol · max(1, σ_max)``.
+        of ``MZ`` (``gram`` may hold ``+ shift·I``, which moves eigenvalues, not
+        eigenvectors, and is subtracted); a direction is locked when ``σ > rank_tol · max(1, σ_max)``.
         (Eigen's self-adjoint solver on the small Gram matrix is several times
         cheaper than a LAPACK SVD call from Python; squaring limits the
         resolvable σ to about 1e-8 σ_max, which is why ``rank_tol`` defaults to 1e-6.)
         """
         es = eigenpy.SelfAdjointEigenSolver(gram)
-        lam = np.asarray(es.eigenvalues()).reshape(-1)  # ascending
-        vecs = np.asarray(es.eigenvectors()).reshape(gram.shape)
-        sigma_max = np.sqrt(max(lam[-1], 0.0))
+        lam = es.eigenvalues()  # ascending
+        vecs = es.eigenvectors()
+        if lam.ndim != 1:  # eigenpy hands 1×1 results back as matrices
+            lam, vecs = np.asarray(lam).reshape(-1), np.asarray(vecs).reshape(gram.shape)
+        if shift:
+            lam = lam - shift
+        sigma_max = math.sqrt(max(float(lam[-1]), 0.0))
         threshold = (self.rank_tol * max(1.0, sigma_max)) ** 2
-        n_free = int(np.searchsorted(lam, threshold, side="right"))
+        n_free = int(np.count_nonzero(lam <= threshold))
         N = vecs[:, :n_free]
         return N if Z is None else Z.dot(N)
