@@ -305,11 +305,14 @@ class TaskStack:
                     B[sl] *= sw
                     r_all[sl] *= sw
         level_ineqs = []
-        for lvl in self.levels:
+        nan_bounds = [False] * len(self.levels)
+        for k, lvl in enumerate(self.levels):
             Gs, hs = [], []
             for term in lvl.inequalities:
                 rowset = term.compute(kin)
                 ineqs[term.name] = rowset
+                if math.isnan(_reduce(rowset.lower)) or math.isnan(_reduce(rowset.upper)):
+                    nan_bounds[k] = True  # _one_sided would silently drop a NaN row
                 G, h = _one_sided(rowset)
                 Gs.append(G)
                 hs.append(h)
@@ -334,20 +337,28 @@ class TaskStack:
             uh = np.concatenate([h.upper for h in hard_rows])
         else:
             Ch, lh, uh = None, None, None
-        if not self._inputs_finite(level_ineqs, Ch, lh, uh):
+        if not self._hard_rows_finite(Ch, lh, uh):
+            # Safety rows are unknown: nothing can be trusted, every level reports it.
             nan_status = SolveStatus.NON_FINITE_INPUT
-            reports = [LevelReport(lvl.name, nan_status, float("nan"), 0.0, float("nan"), 0) for lvl in self.levels]
+            reports = [LevelReport(lvl.name, nan_status, math.nan, 0.0, math.nan, 0) for lvl in self.levels]
             return StackOutput(np.zeros(self.nv), nan_status, reports, terms, ineqs, mode)
+        # A level with a non-finite row is left out (reported NON_FINITE_INPUT); the others are solved.
+        finite = self._levels_finite(level_ineqs, nan_bounds)
         if mode == "soft":
-            x, statuses, slacks = self._solve_soft(level_ineqs, Ch, lh, uh)
+            x, statuses, slacks = self._solve_soft(level_ineqs, Ch, lh, uh, finite)
             free = [self.nv] * len(self.levels)
         else:
-            x, statuses, slacks, free = self._solve_strict(level_ineqs, Ch, lh, uh)
+            x, statuses, slacks, free = self._solve_strict(level_ineqs, Ch, lh, uh, finite)
         if box is not None:
             # Hard box rows (joint bounds) are projected exactly: removes solver-tolerance violations.
             lo, hi = box
             x = np.where(lo <= hi, np.minimum(np.maximum(x, lo), hi), x)
         # Per-level residual ‖M_k x − r_k‖ of the weighted rows: ½‖·‖² is the level's cost.
+        if not all(finite):
+            for sl, ok in zip(self._slices, finite):
+                if not ok:
+                    B[sl] = 0.0
+                    r_all[sl] = 0.0
         res = B.dot(x)
         res -= r_all
         res *= res
@@ -356,27 +367,44 @@ class TaskStack:
         sq = cum[self._level_stops] - cum[self._level_starts]  # empty levels give 0
         reports = []
         for k, lvl in enumerate(self.levels):
-            sq_k = float(sq[k])
+            sq_k = float(sq[k]) if finite[k] else math.nan
             reports.append(LevelReport(lvl.name, statuses[k], math.sqrt(sq_k), slacks[k], 0.5 * sq_k, free[k]))
         status = next((s for s in statuses if s is not SolveStatus.OPTIMAL), SolveStatus.OPTIMAL)
         return StackOutput(x, status, reports, terms, ineqs, mode)
 
-    def _inputs_finite(self, level_ineqs, Ch, lh, uh) -> bool:
-        """One finiteness check per step over every row the QPs will see (bounds may be ±inf, not NaN)."""
-        total = _reduce(self._B, axis=None) + _reduce(self._r)
-        for li in level_ineqs:
-            if li is not None:
-                total += _reduce(li[0], axis=None) + _reduce(li[1])
-        if Ch is not None:
-            total += _reduce(Ch, axis=None)
-            if math.isnan(_reduce(lh)) or math.isnan(_reduce(uh)):
-                return False
-        return math.isfinite(total)
+    @staticmethod
+    def _hard_rows_finite(Ch, lh, uh) -> bool:
+        """Finite hard rows (bounds may be ±inf, never NaN)."""
+        if Ch is None:
+            return True
+        if math.isnan(_reduce(lh)) or math.isnan(_reduce(uh)):
+            return False
+        return math.isfinite(_reduce(Ch, axis=None))
+
+    def _levels_finite(self, level_ineqs, nan_bounds) -> list[bool]:
+        """Per level: every task row, right-hand side and inequality row finite (one reduction each)."""
+        B, r = self._B, self._r
+        if math.isfinite(_reduce(B, axis=None) + _reduce(r)) and not any(nan_bounds) and all(
+                li is None or math.isfinite(_reduce(li[0], axis=None) + _reduce(li[1])) for li in level_ineqs):
+            return [True] * len(self.levels)
+        out = []
+        for sl, li, nan_b in zip(self._slices, level_ineqs, nan_bounds):
+            ok = not nan_b and math.isfinite(_reduce(B[sl], axis=None) + _reduce(r[sl]))
+            if ok and li is not None:
+                ok = math.isfinite(_reduce(li[0], axis=None) + _reduce(li[1]))
+            out.append(ok)
+        return out
 
     # ------------------------------------------------------------------ soft
-    def _solve_soft(self, level_ineqs, Ch, lh, uh):
+    def _solve_soft(self, level_ineqs, Ch, lh, uh, finite):
         nv = self.nv
         B, r_all, d = self._B, self._r, self._row_level_weight
+        if not all(finite):
+            for sl, ok in zip(self._slices, finite):
+                if not ok:
+                    B[sl] = 0.0
+                    r_all[sl] = 0.0
+            level_ineqs = [li if ok else None for li, ok in zip(level_ineqs, finite)]
         m_s = [0 if li is None else li[0].shape[0] for li in level_ineqs]
         ns = sum(m_s)
         Bw = B * d[:, None]
@@ -385,7 +413,7 @@ class TaskStack:
             H.flat[:: nv + 1] += self.epsilon
             g = -Bw.T.dot(r_all)
             res = self._backend("soft").solve(H, g, None, None, Ch, lh, uh, validate=False)
-            return res.x, [res.status] * len(level_ineqs), [0.0] * len(level_ineqs)
+            return res.x, self._soft_statuses(res.status, finite), [0.0] * len(level_ineqs)
         n = nv + ns
         H = np.zeros((n, n))
         g = np.zeros(n)
@@ -412,7 +440,11 @@ class TaskStack:
         for ms in m_s:
             slacks.append(float(max(0.0, res.x[offset:offset + ms].max())) if ms else 0.0)
             offset += ms
-        return x, [res.status] * len(level_ineqs), slacks
+        return x, self._soft_statuses(res.status, finite), slacks
+
+    @staticmethod
+    def _soft_statuses(status: SolveStatus, finite: list[bool]) -> list[SolveStatus]:
+        return [status if ok else SolveStatus.NON_FINITE_INPUT for ok in finite]
 
     @staticmethod
     def _stack_rows(Ch, lh, uh, G_blocks, h_blocks, n, nv, Z=None, x_hat=None):
@@ -462,7 +494,7 @@ class TaskStack:
         return C, lo, hi
 
     # ---------------------------------------------------------------- strict
-    def _solve_strict(self, level_ineqs, Ch, lh, uh):
+    def _solve_strict(self, level_ineqs, Ch, lh, uh, finite):
         nv = self.nv
         eps = self.epsilon
         x_hat = np.zeros(nv)
@@ -477,6 +509,11 @@ class TaskStack:
             G, h = li if li is not None else (None, None)
             free.append(nz)
             ms = 0 if G is None else G.shape[0]
+            if not finite[k]:
+                # Non-finite rows: this level is skipped, the levels above keep what they achieved.
+                statuses.append(SolveStatus.NON_FINITE_INPUT)
+                slacks.append(0.0)
+                continue
             if nz == 0:
                 # Nothing left to move: the level gets what the levels above left it.
                 statuses.append(SolveStatus.OPTIMAL)

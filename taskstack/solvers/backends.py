@@ -218,11 +218,18 @@ class ProxQPBackend(QPBackend):
         eps_abs: Absolute primal/dual residual tolerance (tight by default so
             that hierarchy locks hold to ~1e-9).
         max_iter: Iteration cap; reaching it reports MAX_ITERATIONS.
+        fallback: Back-end name (or None) that re-solves a problem proxqp did
+            not solve. ProxQP's tolerance-based stop struggles where a feasible
+            set is thinner than ``eps_abs`` (a lower strict level whose joints
+            are saturated by the levels above) and never certifies plain
+            infeasibility within the iteration cap; DAQP, an exact dual
+            active-set method, settles both. The result's message names the
+            fallback when it was used.
     """
 
     name = "proxqp"
 
-    def __init__(self, eps_abs: float = 1e-9, max_iter: int = 1000):
+    def __init__(self, eps_abs: float = 1e-9, max_iter: int = 200, fallback: str | None = "daqp"):
         import proxsuite  # imported here so that other back-ends work without it
 
         self._proxqp = proxsuite.proxqp
@@ -230,6 +237,7 @@ class ProxQPBackend(QPBackend):
         self.max_iter = max_iter
         self._problems: dict[tuple[int, int, int], object] = {}
         self._initialized: set[tuple[int, int, int]] = set()
+        self._fallback = None if fallback is None else make_backend(fallback)
 
     def _problem(self, key):
         qp = self._problems.get(key)
@@ -265,6 +273,10 @@ class ProxQPBackend(QPBackend):
         # A failed solve leaves a bad warm start behind: start the next one cold.
         self._initialized.discard(key)
         self._problems.pop(key, None)
+        if self._fallback is not None:
+            res = self._fallback._solve(H, g, A, b, C, l, u)
+            return res._replace(message=f"proxqp status {status.name}; {self._fallback.name} fallback: "
+                                        f"{res.message or res.status.value}")
         if status == out.PROXQP_MAX_ITER_REACHED:
             return QPResult(np.zeros(key[0]), SolveStatus.MAX_ITERATIONS, int(info.iter), f"proxqp reached max_iter={self.max_iter}")
         if status in (out.PROXQP_PRIMAL_INFEASIBLE, out.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE):
