@@ -194,7 +194,11 @@ def _polish(H, g, A, b, C, l, u, x, z, tol: float = 1e-7):  # noqa: E741
         K[:n, :n] = H
         K[:n, n:] = E.T
         K[n:, :n] = E
-        sol = np.linalg.lstsq(K, np.concatenate([-g, e]), rcond=None)[0]
+        rhs_k = np.concatenate([-g, e])
+        try:
+            sol = np.linalg.solve(K, rhs_k)
+        except np.linalg.LinAlgError:  # dependent active rows
+            sol = np.linalg.lstsq(K, rhs_k, rcond=None)[0]
     else:
         sol = np.linalg.solve(H, -g)
     xp = sol[:n]
@@ -229,7 +233,7 @@ class ProxQPBackend(QPBackend):
 
     name = "proxqp"
 
-    def __init__(self, eps_abs: float = 1e-9, max_iter: int = 200, fallback: str | None = "daqp"):
+    def __init__(self, eps_abs: float = 1e-9, max_iter: int = 50, fallback: str | None = "daqp"):
         import proxsuite  # imported here so that other back-ends work without it
 
         self._proxqp = proxsuite.proxqp
@@ -246,6 +250,7 @@ class ProxQPBackend(QPBackend):
             qp.settings.eps_abs = self.eps_abs
             qp.settings.eps_rel = 0.0
             qp.settings.max_iter = self.max_iter
+            qp.settings.max_iter_in = self.max_iter  # inner iterations per outer one (default 1500)
             # The dual-infeasibility test flags directions with ‖H d‖ ≤ eps_dual_inf ‖d‖; with the
             # default 1e-4 it declares QPs regularized by ε = 1e-6 "unbounded". Our H ≥ εI > 0
             # is strictly convex, so only a far smaller threshold is meaningful.
