@@ -11,6 +11,8 @@ Cases:
     panda_strict3       Panda, strict hierarchy: pose (3 task points) > elbow position > posture,
                         joint bounds hard.
     panda_soft3         the same terms in soft mode (level weights 1, 1e-3, 1e-6).
+    panda_collision     Panda, strict: collision avoidance (5 obstacles near the arm, all
+                        self-collision pairs) > pose (3 task points) > posture, joint bounds hard.
 
 Usage::
 
@@ -76,11 +78,35 @@ def _panda_three_levels(mode: str):
     return build
 
 
+def _panda_collision(solver: str):
+    from taskstack.collision import CollisionDistance, Obstacle
+
+    robot = ts.load_robot("panda")
+    q0 = np.array([0.0, -0.4, 0.0, -2.2, 0.0, 1.9, 0.8])
+    kin = robot.update(q0)
+    hand = kin.frame(robot.frame_id("panda_hand"))
+    elbow = kin.frame(robot.frame_id("panda_link4")).position
+    obstacles = [
+        Obstacle.sphere(0.05, hand.position + np.array([0.0, 0.15, 0.05])),
+        Obstacle.sphere(0.08, hand.position + np.array([0.12, -0.12, 0.0])),
+        Obstacle.box([0.1, 0.1, 0.1], pin.SE3(np.eye(3), elbow + np.array([0.0, 0.18, 0.0]))),
+        Obstacle.capsule(0.04, 0.3, pin.SE3(np.eye(3), elbow + np.array([0.15, -0.1, 0.1]))),
+        Obstacle.sphere(0.1, np.array([0.0, 0.0, 1.3])),
+    ]
+    avoid = CollisionDistance(robot, obstacles, self_collision=True)
+    pose = ts.PoseTask(robot, "panda_hand", pin.SE3(hand.rotation, hand.position + np.array([0.1, 0.25, -0.05])),
+                       length=0.1, kp=10.0)
+    posture = ts.PostureTask(robot, q0, kp=1.0)
+    stack = ts.TaskStack(robot, [[avoid], [pose], [posture]], hard=[ts.JointBounds(robot, dt=0.01)], solver=solver)
+    return stack, q0
+
+
 CASES: dict[str, Callable] = {
     "ur5_task_points": _ur5_task_points,
     "panda_pose_posture": _panda_pose_posture,
     "panda_strict3": _panda_three_levels("strict"),
     "panda_soft3": _panda_three_levels("soft"),
+    "panda_collision": _panda_collision,
 }
 
 

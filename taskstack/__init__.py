@@ -13,6 +13,16 @@ Quick start::
     traj = ts.simulate(ctrl, q0=robot.neutral() + 0.5, duration=4.0)
 """
 
+from .collision import (
+    CollisionDistance,
+    Obstacle,
+    PairReport,
+    PairSelection,
+    RobotCollisionModel,
+    Shape,
+    robot_collision_model,
+    select_self_collision_pairs,
+)
 from .constraints import LinearEquality, LinearInequality
 from .controller import ControlOutput, SoftController
 from .exceptions import (
@@ -69,3 +79,4 @@ from .tasks import (
 __version__ = "0.1.0"
 
 __all__ = [name for name in dir() if not name.startswith("_")]
+

@@ -22,20 +22,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _support import load_script
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "demo_priorities.py"
 DURATION = 3.5  # s: long enough for the strict levels to settle and the pose to converge after the switch at ~1.7 s
 
 
-def _load_script():
-    spec = importlib.util.spec_from_file_location("demo_priorities", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses resolve annotations through sys.modules
-    spec.loader.exec_module(module)
-    return module
 
 
-dp = _load_script()
+dp = load_script("demo_priorities.py")
 
 
 @pytest.fixture(scope="module")

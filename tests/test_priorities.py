@@ -33,7 +33,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import taskstack as ts
-from taskstack.tasks.base import identity_weight
+from _support import FixedRows, FixedTask
 
 SETTINGS = settings(deadline=None, max_examples=30)
 
@@ -50,37 +50,6 @@ NATIVE_SOLVERS = ["proxqp", "quadprog", "daqp"]
 
 
 # --------------------------------------------------------------------------- synthetic stacks
-class FixedTask(ts.Task):
-    """A task whose least-squares term is the fixed ``½‖A x − b‖²_W`` (no kinematics read)."""
-
-    def __init__(self, A, b, W=None, name=None):
-        A = np.atleast_2d(np.asarray(A, dtype=float))
-        super().__init__(A.shape[1], name)
-        m = A.shape[0]
-        self.A = A
-        self.b = np.asarray(b, dtype=float)
-        if W is None:
-            self.W = self.sqrt_W = identity_weight(m)
-        else:
-            self.W = np.asarray(W, dtype=float)
-            self.sqrt_W = np.linalg.cholesky(self.W).T  # Lᵀ L = W
-
-    def compute(self, kin) -> ts.LeastSquaresTerm:
-        return ts.LeastSquaresTerm(self.A, self.b, self.W, self.sqrt_W, self.b.copy(), np.zeros(self.A.shape[0]))
-
-
-class FixedRows(ts.InequalityTerm):
-    """Fixed rows ``lower ≤ C q̈ ≤ upper``."""
-
-    def __init__(self, C, lower, upper, name=None):
-        C = np.atleast_2d(np.asarray(C, dtype=float))
-        super().__init__(C.shape[1], name)
-        self.rows = ts.LinearInequality(C, np.asarray(lower, dtype=float), np.asarray(upper, dtype=float))
-
-    def compute(self, kin) -> ts.LinearInequality:
-        return self.rows
-
-
 class FakeRobot:
     """What a TaskStack needs from a robot when every term ignores the kinematics."""
 

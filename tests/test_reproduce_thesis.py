@@ -19,19 +19,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _support import load_script
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "reproduce_thesis.py"
 
 
-def _load_script():
-    spec = importlib.util.spec_from_file_location("reproduce_thesis", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses resolve annotations through sys.modules
-    spec.loader.exec_module(module)
-    return module
 
 
-rt = _load_script()
+rt = load_script("reproduce_thesis.py")
 
 OMEGA = math.sqrt(3.0)
 

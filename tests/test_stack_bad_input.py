@@ -12,35 +12,10 @@ import numpy as np
 import pytest
 
 import taskstack as ts
-from taskstack.tasks.base import identity_weight
+from _support import FixedRows, FixedTask
 
 SOLVERS = ["proxqp", "quadprog", "daqp"]
 MODES = ["strict", "soft"]
-
-
-class FixedTask(ts.Task):
-    """A task whose term is the fixed ``½‖A q̈ − b‖²`` (kinematics ignored)."""
-
-    def __init__(self, A, b, name=None):
-        A = np.atleast_2d(np.asarray(A, dtype=float))
-        super().__init__(A.shape[1], name)
-        self.A, self.b = A, np.asarray(b, dtype=float)
-
-    def compute(self, kin) -> ts.LeastSquaresTerm:
-        eye = identity_weight(self.A.shape[0])
-        return ts.LeastSquaresTerm(self.A, self.b, eye, eye, self.b.copy(), np.zeros_like(self.b))
-
-
-class FixedRows(ts.InequalityTerm):
-    """Fixed rows ``lower ≤ C q̈ ≤ upper``."""
-
-    def __init__(self, C, lower, upper, name=None):
-        C = np.atleast_2d(np.asarray(C, dtype=float))
-        super().__init__(C.shape[1], name)
-        self.rows = ts.LinearInequality(C, np.asarray(lower, dtype=float), np.asarray(upper, dtype=float))
-
-    def compute(self, kin) -> ts.LinearInequality:
-        return self.rows
 
 
 class FakeRobot:

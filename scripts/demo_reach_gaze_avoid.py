@@ -1,0 +1,219 @@
+#!/usr/bin/env python
+"""Scripted reach + gaze + collision avoidance on the Panda (the card's multi-task demo).
+
+The Panda's hand reaches a goal position while its wrist camera looks at a
+separate inspection point, and a sphere obstacle sits on the straight path
+from the hand to the goal. Four variants:
+
+* ``static_strict`` / ``moving_strict`` — strict hierarchy (eq. 1.9):
+  avoidance > reach > gaze > posture;
+* ``static_soft`` / ``moving_soft`` — the same levels soft-weighted (eq. 1.10),
+  avoidance's slack weighted far above the tasks;
+
+with the obstacle static or moving across the path. Every variant has hard
+joint bounds (DESIGN.md 2.5) and self-collision pairs in the avoidance term
+(DESIGN.md 2.6). A scripted router (``policies.scripted.ViaPointRouter``)
+sends the reach task a via point beside the obstacle while the straight way
+is blocked — reactive avoidance alone stops in front of the obstacle.
+
+Usage::
+
+    python scripts/demo_reach_gaze_avoid.py --sim kinematic --out results/demo
+
+writes ``DIR/<variant>.png`` (minimum robot–obstacle distance with d_s, reach
+error, gaze angle error vs time) and ``DIR/summary.json``. ``--sim pybullet``
+comes with the PyBullet environment.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+import taskstack as ts
+from policies.scripted import SphereRegion, ViaPointRouter
+from taskstack.collision import CollisionDistance, Obstacle
+
+VARIANTS = ("static_strict", "static_soft", "moving_strict", "moving_soft")
+SAFETY_DISTANCE = 0.05  # m, d_s
+INFLUENCE_DISTANCE = 0.15  # m
+REACH_TOLERANCE = 0.01  # m: reached when the hand is within this of the goal
+GAZE_TOLERANCE_DEG = 1.0
+Q_START = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785])
+HAND = "panda_hand_tcp"
+
+
+@dataclass
+class Scene:
+    """Geometry of the demo (m, world frame)."""
+
+    start: np.ndarray
+    goal: np.ndarray
+    inspect: np.ndarray
+    obstacle_radius: float
+    obstacle_centre: np.ndarray
+    obstacle_velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def obstacle_at(self, t: float) -> np.ndarray:
+        return self.obstacle_centre + t * self.obstacle_velocity
+
+
+def make_scene(robot, moving: bool) -> Scene:
+    """Goal 0.5 m to the side of the start, the sphere on the straight path; the moving one crosses it."""
+    start = robot.update(Q_START).frame(robot.frame_id(HAND)).position.copy()
+    goal = start + np.array([0.0, 0.5, 0.0])
+    centre = 0.5 * (start + goal)
+    radius = 0.06
+    if moving:
+        # Starts 0.25 m before the path (along x) and crosses it at 0.1 m/s, on the path at t = 2.5 s.
+        velocity = np.array([0.1, 0.0, 0.0])
+        return Scene(start, goal, np.array([0.6, 0.25, 0.0]), radius, centre - 2.5 * velocity, velocity)
+    return Scene(start, goal, np.array([0.6, 0.25, 0.0]), radius, centre)
+
+
+@dataclass
+class VariantResult:
+    """Time series and summary of one variant."""
+
+    t: np.ndarray
+    min_distance: np.ndarray
+    reach_error: np.ndarray
+    gaze_error_deg: np.ndarray
+    router_mode: list[str]
+    summary: dict
+
+
+def run_variant(name: str, duration: float, dt: float, progress: bool = False) -> VariantResult:
+    """Simulate one variant on the kinematic double integrator."""
+    moving = name.startswith("moving")
+    mode = name.split("_")[1]
+    robot = ts.load_robot("panda")
+    scene = make_scene(robot, moving)
+    ball = Obstacle.sphere(scene.obstacle_radius, scene.obstacle_at(0.0), linear_velocity=scene.obstacle_velocity,
+                           name="ball")
+    avoid = CollisionDistance(robot, [ball], self_collision=True, safety_distance=SAFETY_DISTANCE,
+                              influence_distance=INFLUENCE_DISTANCE, name="avoid")
+    # Measures robot–obstacle distances only (self pairs are in `avoid`, not in the metric).
+    meter = CollisionDistance(robot, [ball], self_collision=False, safety_distance=SAFETY_DISTANCE,
+                              influence_distance=INFLUENCE_DISTANCE, name="meter")
+    reach = ts.PositionTask(robot, HAND, scene.goal, kp=10.0, name="reach")
+    gaze = ts.GazeTask(robot, scene.inspect, kp=10.0, name="gaze")
+    posture = ts.PostureTask(robot, Q_START, kp=1.0, name="posture")
+    levels = [[avoid], [reach], [gaze], [posture]]
+    stack = ts.TaskStack(robot, levels, hard=[ts.JointBounds(robot, dt)], mode=mode,
+                         level_weights=[1.0, 1e-1, 1e-2, 1e-7])
+    # The hand's collision capsule is ~5 cm thick: route the hand point that much farther out.
+    router = ViaPointRouter(clearance=SAFETY_DISTANCE + 0.08, margin=0.03)
+    n = int(round(duration / dt))
+    log_t, log_d, log_e, log_g, log_mode = [], [], [], [], []
+
+    def before_step(t, q, v):
+        centre = scene.obstacle_at(t)
+        ball.set_pose(position=centre)
+        kin = robot.update(q, v)
+        hand = kin.frame(robot.frame_id(HAND)).position
+        reach.set_target(router.reference(t, hand, scene.goal, [SphereRegion(centre, scene.obstacle_radius)]))
+        log_t.append(t)
+        log_d.append(float(np.min(meter.distances(kin))))
+        log_e.append(float(np.linalg.norm(hand - scene.goal)))
+        log_g.append(float(np.degrees(gaze.gaze_angle(kin))))
+        log_mode.append(router.mode)
+
+    traj = ts.simulate(stack, Q_START, dt=dt, duration=duration, before_step=before_step, progress=progress)
+    t = np.asarray(log_t)
+    d = np.asarray(log_d)
+    e = np.asarray(log_e)
+    g = np.asarray(log_g)
+    reached = np.flatnonzero(e < REACH_TOLERANCE)
+    time_to_reach = float(t[reached[0]]) if reached.size else None
+    summary = {
+        "min_distance_m": float(d.min()),
+        "safety_distance_m": SAFETY_DISTANCE,
+        "final_reach_error_m": float(e[-1]),
+        "final_gaze_error_deg": float(g[-1]),
+        "time_to_reach_s": time_to_reach,
+        "solver_failures": int(traj.solver_failures),
+        "success": bool(d.min() >= SAFETY_DISTANCE - 0.005 and e[-1] < REACH_TOLERANCE
+                        and g[-1] < GAZE_TOLERANCE_DEG and traj.solver_failures == 0),
+        "detours": sum(m == "detour" for _, m in router.events),
+    }
+    return VariantResult(t, d, e, g, log_mode, summary)
+
+
+def plot_variant(name: str, res: VariantResult, path: Path) -> None:
+    """Three stacked panels: distance with d_s, reach error, gaze angle error."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    detour = np.array([m == "detour" for m in res.router_mode])
+    for ax in axes:
+        if detour.any():
+            ax.fill_between(res.t, 0, 1, where=detour, transform=ax.get_xaxis_transform(), color="tab:orange",
+                            alpha=0.12, label="router: detour via point")
+    axes[0].plot(res.t, 100 * res.min_distance, color="tab:blue", label="min robot–obstacle distance")
+    axes[0].axhline(100 * SAFETY_DISTANCE, color="tab:red", ls="--", label=f"d_s = {100 * SAFETY_DISTANCE:.0f} cm")
+    axes[0].set_ylabel("distance (cm)")
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[1].semilogy(res.t, 100 * np.maximum(res.reach_error, 1e-6), color="tab:green", label="‖p_hand − goal‖")
+    axes[1].axhline(100 * REACH_TOLERANCE, color="gray", ls=":", label=f"reached: {100 * REACH_TOLERANCE:.0f} cm")
+    axes[1].set_ylabel("reach error (cm)")
+    axes[1].legend(loc="upper right", fontsize=8)
+    axes[2].semilogy(res.t, np.maximum(res.gaze_error_deg, 1e-4), color="tab:purple", label="gaze angle error")
+    axes[2].axhline(GAZE_TOLERANCE_DEG, color="gray", ls=":", label=f"{GAZE_TOLERANCE_DEG:g}°")
+    axes[2].set_ylabel("gaze error (deg)")
+    axes[2].set_xlabel("time (s)")
+    axes[2].legend(loc="upper right", fontsize=8)
+    s = res.summary
+    fig.suptitle(f"{name}: min distance {100 * s['min_distance_m']:.1f} cm, final reach {1000 * s['final_reach_error_m']:.1f} mm, "
+                 f"gaze {s['final_gaze_error_deg']:.2f}°, {'success' if s['success'] else 'FAILED'}", fontsize=10)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--sim", choices=["kinematic", "pybullet"], default="kinematic",
+                        help="kinematic double integrator (default) or PyBullet (with the environment issue)")
+    parser.add_argument("--out", type=Path, required=True, help="output directory")
+    parser.add_argument("--duration", type=float, default=6.0, help="simulated time per variant (s)")
+    parser.add_argument("--dt", type=float, default=0.01, help="control period (s)")
+    parser.add_argument("--variant", action="append", choices=VARIANTS, help="run only this variant (repeatable)")
+    parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    parser.add_argument("--progress", action="store_true", help="show a progress bar per variant")
+    args = parser.parse_args(argv)
+    if args.sim != "kinematic":
+        parser.error("--sim pybullet needs the PyBullet environment (envs/), which does not exist yet")
+    args.out.mkdir(parents=True, exist_ok=True)
+    tic = time.perf_counter()
+    summary, results = {}, {}
+    for name in args.variant or VARIANTS:
+        res = run_variant(name, args.duration, args.dt, args.progress)
+        results[name] = res
+        summary[name] = res.summary
+        if not args.no_plots:
+            plot_variant(name, res, args.out / f"{name}.png")
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    print(f"{'variant':<15}{'min d (cm)':>11}{'reach (mm)':>11}{'gaze (°)':>10}{'t_reach (s)':>12}{'fails':>7}  success")
+    for name, s in summary.items():
+        t_reach = "-" if s["time_to_reach_s"] is None else f"{s['time_to_reach_s']:.2f}"
+        print(f"{name:<15}{100 * s['min_distance_m']:>11.2f}{1000 * s['final_reach_error_m']:>11.2f}"
+              f"{s['final_gaze_error_deg']:>10.3f}{t_reach:>12}{s['solver_failures']:>7}  {s['success']}")
+    print(f"d_s = {100 * SAFETY_DISTANCE:.0f} cm; wrote {args.out} in {time.perf_counter() - tic:.1f} s")
+    return {"summary": summary, "results": results}
+
+
+if __name__ == "__main__":
+    out = main()
+    sys.exit(0 if all(s["success"] for s in out["summary"].values()) else 1)
