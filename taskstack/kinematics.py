@@ -89,6 +89,7 @@ class Kinematics:
         self._spatial: dict[int, SpatialFrameState] = {}
         self.update_count = 0
         self._valid = False
+        self._dJ_valid = False
 
     def update(self, q, v) -> None:
         """Forward kinematics at (q, v) with q̈ = 0 and the joint Jacobians; invalidates the frame cache.
@@ -107,12 +108,26 @@ class Kinematics:
         pin.computeJointJacobians(self.model, self.data)
         self._frames.clear()
         self._spatial.clear()
+        self._dJ_valid = False
         self.update_count += 1
         self._valid = True
 
     def _check(self) -> None:
         if not self._valid:
             raise RuntimeError("Kinematics.update(q, v) must be called before reading frames")
+
+    def jacobian_time_variation(self) -> np.ndarray:
+        """``ᴬJ̇`` of every joint (``data.dJ``, shape (6, nv)), computed at most once per update.
+
+        Runs ``pin.computeJointJacobiansTimeVariation`` on this buffer's data; it
+        recomputes the placements and ``data.J`` to the same values and leaves the
+        drift accelerations untouched, so frames read before or after agree.
+        """
+        if not self._dJ_valid:
+            self._check()
+            pin.computeJointJacobiansTimeVariation(self.model, self.data, self.q, self.v)
+            self._dJ_valid = True
+        return self.data.dJ
 
     def frame(self, frame_id: int) -> FrameState:
         """Body (``pin.LOCAL``) kinematics of frame ``frame_id`` (computed once per update)."""

@@ -51,8 +51,9 @@ the joints can deliver the deceleration (the joint bounds may not allow it).
 
 **Implementation per step** (cost matters: this runs inside every control step):
 
-1. one ``pin.computeJointJacobiansTimeVariation`` on the term's own ``pin.Data``
-   gives every joint placement, the spatial Jacobian ``ᴬJ`` and ``ᴬJ̇``;
+1. the step's :class:`~taskstack.kinematics.Kinematics` gives every joint
+   placement and the spatial Jacobian ``ᴬJ``, and ``ᴬJ̇`` once per update
+   (:meth:`~taskstack.kinematics.Kinematics.jacobian_time_variation`, shared);
 2. broad phase, vectorized over all pairs with a precomputed pair index: a
    lower bound of ``d`` from bounding spheres of the shapes' cores; only pairs
    whose bound is below ``d_influence`` go on;
@@ -243,7 +244,7 @@ class CollisionDistance(InequalityTerm):
         self.collision_model = cm
         model = robot.model
         self._model = model
-        self._data = model.createData()
+        self._data = None  # the data of the Kinematics last evaluated (see _update_robot)
 
         def check_link(link):
             if not isinstance(link, str) or link not in cm.links:
@@ -388,10 +389,7 @@ class CollisionDistance(InequalityTerm):
         self._I = np.stack([pa, pb, seg, box, body_slot[pa], body_slot[pb]], axis=1) if P else np.zeros((0, 6), np.intp)
         self._H = np.zeros((len(self._moving_joints) + 1, 4, 4))
         self._H[0] = np.eye(4)
-        # Live references to the joint placements of the term's data (tolist() keeps references; reading
-        # ``.np`` from them is several times cheaper than indexing data.oMi every step).
-        refs = self._data.oMi.tolist()
-        self._oMi_refs = [(k + 1, refs[j]) for k, j in enumerate(self._moving_joints)]
+        self._oMi_refs: list = []
         # Support masks: column i of ᴬJ moves joint j iff the joint of column i supports j.
         nv = model.nv
         self._masks = np.zeros((len(self._moving_joints) + 1, nv))
@@ -460,9 +458,15 @@ class CollisionDistance(InequalityTerm):
             self._obs_moving = bool(self._obs_vel.any() or self._obs_acc.any())
             self._obs_rotating = bool(self._obs_vel[:, 3:].any() or self._obs_acc[:, 3:].any())
 
-    def _update_robot(self, q: np.ndarray, v: np.ndarray) -> None:
-        """Joint placements, ᴬJ and ᴬJ̇ on the term's own data; world cores of the robot bodies."""
-        pin.computeJointJacobiansTimeVariation(self._model, self._data, q, v)
+    def _update_robot(self, kin: Kinematics) -> None:
+        """Joint placements, ᴬJ and ᴬJ̇ from the step's kinematics; world cores of the robot bodies."""
+        kin.jacobian_time_variation()  # shared: computed once per update for every term that needs it
+        if kin.data is not self._data:
+            # Live references to the joint placements (tolist() keeps references; reading ``.np``
+            # from them is several times cheaper than indexing data.oMi every step).
+            self._data = kin.data
+            refs = kin.data.oMi.tolist()
+            self._oMi_refs = [(k + 1, refs[j]) for k, j in enumerate(self._moving_joints)]
         H = self._H
         for k, M in self._oMi_refs:
             H[k] = M.np
@@ -662,7 +666,7 @@ class CollisionDistance(InequalityTerm):
         self._cache_kin = kin
         self._sync_obstacles()
         v = kin.v
-        self._update_robot(kin.q, v)
+        self._update_robot(kin)
         self._stamp += 1
         C = self._CU[:, 0]
         dc = C.take(self._pa, 0)
