@@ -161,60 +161,6 @@ class QPBackend(ABC):
         """Back-end specific solve on validated, finite inputs."""
 
 
-def _polish(H, g, A, b, C, l, u, x, z, tol: float = 1e-7):  # noqa: E741
-    """Refine an iterative solution by solving the KKT system of its active set exactly.
-
-    Rows of C with a non-zero multiplier (or within ``tol`` of a bound) are
-    taken as equalities at that bound, together with A x = b; the KKT system
-    ``[H Eᵀ; E 0] [x; λ] = [−g; e]`` is solved by least squares. The polished
-    point is kept only if it satisfies every row (to 1e-10) and lowers the
-    KKT residual; otherwise the solver's own ``x`` is returned. Removes the
-    ``eps_abs / ε`` error of an iterative stop along weakly curved directions.
-    """
-    rows, rhs = [], []
-    if A is not None:
-        rows.append(A)
-        rhs.append(b)
-    if C is not None:
-        cx = C.dot(x)
-        at_u = (z > 0) | (np.abs(cx - u) <= tol * (1.0 + np.abs(u)))
-        at_l = ~at_u & ((z < 0) | (np.abs(cx - l) <= tol * (1.0 + np.abs(l))))
-        if at_u.any():
-            rows.append(C[at_u])
-            rhs.append(u[at_u])
-        if at_l.any():
-            rows.append(C[at_l])
-            rhs.append(l[at_l])
-    n = x.shape[0]
-    if rows:
-        E = np.vstack(rows)
-        e = np.concatenate(rhs)
-        m = E.shape[0]
-        K = np.zeros((n + m, n + m))
-        K[:n, :n] = H
-        K[:n, n:] = E.T
-        K[n:, :n] = E
-        rhs_k = np.concatenate([-g, e])
-        try:
-            sol = np.linalg.solve(K, rhs_k)
-        except np.linalg.LinAlgError:  # dependent active rows
-            sol = np.linalg.lstsq(K, rhs_k, rcond=None)[0]
-    else:
-        sol = np.linalg.solve(H, -g)
-    xp = sol[:n]
-    if not np.all(np.isfinite(xp)):
-        return x
-    if A is not None and np.abs(A.dot(xp) - b).max() > 1e-10 * (1.0 + np.abs(b).max()):
-        return x
-    if C is not None:
-        cxp = C.dot(xp)
-        if (cxp > u + 1e-10 * (1.0 + np.abs(u))).any() or (cxp < l - 1e-10 * (1.0 + np.abs(l))).any():
-            return x
-    # Keep the polished point only if it is at least as good for the objective.
-    f = lambda y: 0.5 * y.dot(H.dot(y)) + g.dot(y)  # noqa: E731
-    return xp if f(xp) <= f(x) + 1e-12 * (1.0 + abs(f(x))) else x
-
-
 class ProxQPBackend(QPBackend):
     """proxsuite's dense ProxQP with a persistent, warm-started problem per (n, n_eq, n_in).
 
@@ -273,8 +219,7 @@ class ProxQPBackend(QPBackend):
         status = info.status
         out = self._proxqp.QPSolverOutput
         if status == out.PROXQP_SOLVED:
-            x = _polish(H, g, A, b, C, l, u, qp.results.x.copy(), qp.results.z)
-            return QPResult(x, SolveStatus.OPTIMAL, int(info.iter))
+            return QPResult(qp.results.x.copy(), SolveStatus.OPTIMAL, int(info.iter))
         # A failed solve leaves a bad warm start behind: start the next one cold.
         self._initialized.discard(key)
         self._problems.pop(key, None)
