@@ -268,12 +268,32 @@ class TaskStack:
                 start += m
             self._slices.append(slice(lvl_start, start))
             self._task_slices.append(ts_)
-        self._sizes = sizes
         # Soft mode's row weights: level weight w_k on every row of level k.
         self._row_level_weight = np.concatenate(
             [np.full(sl.stop - sl.start, w) for sl, w in zip(self._slices, self.level_weights)]) if m_total else np.zeros(0)
         self._level_starts = np.array([sl.start for sl in self._slices])
         self._level_stops = np.array([sl.stop for sl in self._slices])
+
+    def _fill_rows(self, terms_by_level) -> bool:
+        """Write the weighted rows √w_i L_i A_i, √w_i L_i b_i in place; False if the layout does not fit."""
+        if not hasattr(self, "_B"):
+            return False
+        B, r_all = self._B, self._r
+        for lvl, lvl_terms, slices in zip(self.levels, terms_by_level, self._task_slices):
+            for w, term, sl in zip(lvl.weights, lvl_terms, slices):
+                if term.A.shape[0] != sl.stop - sl.start:
+                    return False
+                if is_identity_weight(term.sqrt_W):
+                    B[sl] = term.A
+                    r_all[sl] = term.b
+                else:
+                    np.matmul(term.sqrt_W, term.A, out=B[sl])
+                    np.matmul(term.sqrt_W, term.b, out=r_all[sl])
+                if w != 1.0:
+                    sw = math.sqrt(w)
+                    B[sl] *= sw
+                    r_all[sl] *= sw
+        return True
 
     def solve(self, kin: Kinematics, mode: str | None = None) -> StackOutput:
         """Solve at already-updated kinematics (lets a caller share one update between stacks)."""
@@ -288,22 +308,10 @@ class TaskStack:
                 terms[task.name] = term
                 lvl_terms.append(term)
             terms_by_level.append(lvl_terms)
-        if getattr(self, "_sizes", None) != [[t.A.shape[0] for t in lt] for lt in terms_by_level]:
+        if not self._fill_rows(terms_by_level):  # a task changed its row count: lay the buffer out again
             self._plan(terms_by_level)
+            self._fill_rows(terms_by_level)
         B, r_all = self._B, self._r
-        # Weighted rows √w_i L_i A_i, √w_i L_i b_i, written in place.
-        for lvl, lvl_terms, slices in zip(self.levels, terms_by_level, self._task_slices):
-            for w, term, sl in zip(lvl.weights, lvl_terms, slices):
-                if is_identity_weight(term.sqrt_W):
-                    B[sl] = term.A
-                    r_all[sl] = term.b
-                else:
-                    np.matmul(term.sqrt_W, term.A, out=B[sl])
-                    np.matmul(term.sqrt_W, term.b, out=r_all[sl])
-                if w != 1.0:
-                    sw = np.sqrt(w)
-                    B[sl] *= sw
-                    r_all[sl] *= sw
         level_ineqs = []
         nan_bounds = [False] * len(self.levels)
         for k, lvl in enumerate(self.levels):
@@ -322,11 +330,13 @@ class TaskStack:
                 level_ineqs.append(None)
         hard_rows = []
         box = None
+        n_box = 0
         for term in self.hard:
             rowset = term.compute(kin)
             ineqs[term.name] = rowset
             hard_rows.append(rowset)
             if term.is_box:
+                n_box += 1
                 box = (rowset.lower, rowset.upper) if box is None else \
                     (np.maximum(box[0], rowset.lower), np.minimum(box[1], rowset.upper))
         if len(hard_rows) == 1:
@@ -351,8 +361,10 @@ class TaskStack:
             x, statuses, slacks, free = self._solve_strict(level_ineqs, Ch, lh, uh, finite)
         if box is not None:
             # Hard box rows (joint bounds) are projected exactly: removes solver-tolerance violations.
+            # One box term never has lower > upper (JointBounds collapses a non-viable joint); two may.
             lo, hi = box
-            x = np.where(lo <= hi, np.minimum(np.maximum(x, lo), hi), x)
+            clipped = np.minimum(np.maximum(x, lo), hi)
+            x = clipped if n_box == 1 else np.where(lo <= hi, clipped, x)
         # Per-level residual ‖M_k x − r_k‖ of the weighted rows: ½‖·‖² is the level's cost.
         if not all(finite):
             for sl, ok in zip(self._slices, finite):
