@@ -14,7 +14,8 @@ twist ``(v_lin, ω)`` and drift ``(a_lin, α)`` (q̈ = 0)::
 
 All three use the constant lever ``P_i = [I, −[r_i]×]`` (3×6): ``J_i = R_F P_i J^F``,
 ``ṗ_i = R_F P_i v^F`` and, with F's classical drift ``c = [a_lin + ω × v_lin; α]``,
-``a_i = R_F (P_i c + ω × (ω × r_i))``; one (3N×6)·(6×(nv+2)) product gives
+``a_i = R_F (P_i c + ω × (ω × r_i))``; the centripetal part is linear in the
+products ``m(ω)`` of ω's components, so one (3N×12)·(12×(nv+2)) product gives
 every point's Jacobian, velocity and drift.
 
 Relative references (eqs. 3.4–3.6): the reference is an offset ``δ_i`` from
@@ -46,6 +47,9 @@ from .base import LeastSquaresTerm, Task, identity_weight
 
 # Row-major cross-product matrix as a linear map of s: [s]× = (s @ _SKEW_T).reshape(3, 3).
 _SKEW_T = np.zeros((3, 9))
+# m(ω) = ω[_M_FIRST] * ω[_M_SECOND] = (ωx², ωy², ωz², ωxωy, ωxωz, ωyωz)
+_M_FIRST = np.array([0, 1, 2, 0, 0, 1])
+_M_SECOND = np.array([0, 1, 2, 1, 2, 2])
 _SKEW_T[2, 1] = -1.0  # [0,1] = -s_z
 _SKEW_T[1, 2] = 1.0  # [0,2] =  s_y
 _SKEW_T[2, 3] = 1.0  # [1,0] =  s_z
@@ -160,13 +164,19 @@ class TaskPoints(Task):
         if rel.shape != (n,):
             raise InvalidParameterError(f"relative must be a bool or {n} bools, got {relative!r}")
         self.relative = rel.copy()
-        # Lever P_i = [I, −[r_i]×] (relative points: [0, −[r_i]×]), stacked (3N, 6).
-        lever = np.zeros((3 * n, 6))
+        # Lever P_i = [I, −[r_i]×] (relative points: [0, −[r_i]×]), stacked (3N, 6), extended by the
+        # centripetal map Q_i: ω × (ω × r_i) = (ω ωᵀ − |ω|² I) r_i = Q_i m(ω) with
+        # m = (ωx², ωy², ωz², ωxωy, ωxωz, ωyωz), so one product also gives that part of the drift.
+        lever = np.zeros((3 * n, 12))
         for i in range(n):
+            rx, ry, rz = self.points[i]
             lever[3 * i : 3 * i + 3, :3] = 0.0 if self.relative[i] else np.eye(3)
-            lever[3 * i : 3 * i + 3, 3:] = -(self.points[i] @ _SKEW_T).reshape(3, 3)
+            lever[3 * i : 3 * i + 3, 3:6] = -(self.points[i] @ _SKEW_T).reshape(3, 3)
+            lever[3 * i : 3 * i + 3, 6:] = [[0.0, -rx, -rx, ry, rz, 0.0],
+                                            [-ry, 0.0, -ry, rx, 0.0, rz],
+                                            [-rz, -rz, 0.0, 0.0, rx, ry]]
         self._lever = lever
-        self._G = np.empty((6, robot.nv + 2))
+        self._G = np.zeros((12, robot.nv + 2))  # rows 6..11: m(ω) in the drift column, zeros elsewhere
         self._all_absolute = not self.relative.any()
         self._any_absolute = not self.relative.all()
         self._absolute_points = (~self.relative).astype(float)[:, None]  # (N, 1)
@@ -260,15 +270,14 @@ class TaskPoints(Task):
         fs = kin.frame(self.frame_id)
         rot = fs.rotation
         nv = self.nv
-        G = self._G  # [J^F | v^F | c^F], (6, nv + 2)
-        G[:, :nv] = fs.jacobian
-        G[:, nv] = fs.velocity
-        G[:, nv + 1] = fs.classical_drift
-        K = self._lever.dot(G).reshape(self.n_points, 3, nv + 2)  # P_i [J | v | c], in F
-        # ω × (ω × r_i) = (ω·r_i) ω − |ω|² r_i: the part of a_i that P_i c misses.
+        G = self._G  # [[J^F | v^F | c^F], [0 | 0 | m(ω)]], (12, nv + 2)
+        G[:6, :nv] = fs.jacobian
+        G[:6, nv] = fs.velocity
+        G[:6, nv + 1] = fs.classical_drift
         omega = fs.velocity[3:]
-        K[:, :, nv + 1] += np.outer(self.points.dot(omega), omega) - omega.dot(omega) * self.points
-        K = rot @ K  # every point's block, rotated into A
+        G[6:, nv + 1] = omega[_M_FIRST] * omega[_M_SECOND]
+        # P_i [J | v | c] + [0 | 0 | ω × (ω × r_i)], in F, then every point's block rotated into A.
+        K = rot @ self._lever.dot(G).reshape(self.n_points, 3, nv + 2)
         A = K[:, :, :nv].reshape(3 * self.n_points, nv)
         xd = K[:, :, nv]
         drift = K[:, :, nv + 1]
