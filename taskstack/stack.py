@@ -602,6 +602,11 @@ class TaskStack:
         cheaper than a LAPACK SVD call from Python; squaring limits the
         resolvable σ to about 1e-8 σ_max, which is why ``rank_tol`` defaults to 1e-6.)
         """
+        if gram.shape[0] == 1:  # one free direction left: its eigenvalue is the entry itself
+            lam = float(gram[0, 0]) - shift
+            locked = lam > (self.rank_tol * max(1.0, math.sqrt(max(lam, 0.0)))) ** 2
+            basis = np.eye(1) if Z is None else Z
+            return basis[:, :0] if locked else basis
         es = eigenpy.SelfAdjointEigenSolver(gram)
         lam = es.eigenvalues()  # ascending
         vecs = es.eigenvectors()
