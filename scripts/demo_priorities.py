@@ -72,6 +72,7 @@ import numpy as np
 import pinocchio as pin
 
 import taskstack as ts
+from _common import json_safe
 
 ROBOT = "panda"
 #: Start configuration (rad): the Panda's usual "ready" pose, well inside the joint limits.
@@ -342,17 +343,6 @@ def summarize(setup: ConflictSetup, conflict: dict[str, ConflictRun], sw: Switch
     }
 
 
-def _json_safe(obj):
-    """Replace NaN/inf floats by None so that summary.json is strict JSON."""
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
 def format_summary(summary: dict) -> str:
     """Short human-readable tables of the summary."""
     f = lambda x, spec: "n/a" if x is None else format(x, spec)  # noqa: E731
@@ -528,7 +518,7 @@ def run_all(duration: float, dt: float) -> DemoResult:
     setup = conflict_setup(robot)
     conflict = {name: run_conflict(robot, setup, name, duration, dt) for name in MODES}
     sw = run_position_then_pose(robot, duration, dt)
-    return DemoResult(_json_safe(summarize(setup, conflict, sw, duration, dt)), setup, conflict, sw)
+    return DemoResult(json_safe(summarize(setup, conflict, sw, duration, dt)), setup, conflict, sw)
 
 
 def main(argv: Sequence[str] | None = None) -> DemoResult:

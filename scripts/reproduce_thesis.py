@@ -70,6 +70,7 @@ import numpy as np
 import pinocchio as pin
 
 import taskstack as ts
+from _common import json_safe
 
 #: Reference case of DESIGN.md section 5.
 ROBOT = "ur5"
@@ -281,17 +282,6 @@ def summarize(ref: Reference) -> dict:
     }
 
 
-def _json_safe(obj):
-    """Replace NaN/inf floats by None so that summary.json is strict JSON."""
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
 def format_summary(summary: dict) -> str:
     """Short human-readable table of the summary."""
     tp, se3 = summary["task_points"], summary["se3"]
@@ -498,7 +488,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     ref = run_reference(duration=args.duration, dt=args.dt, progress=args.progress)
-    summary = _json_safe(summarize(ref))
+    summary = json_safe(summarize(ref))
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if not args.no_plots:
         make_figures(ref, summary, out)

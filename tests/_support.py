@@ -17,6 +17,8 @@ SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 def load_script(filename: str):
     """Import ``scripts/<filename>`` as a module (scripts/ is not a package)."""
     path = SCRIPTS / filename
+    if str(SCRIPTS) not in sys.path:  # the scripts import their shared helpers (_common) as siblings
+        sys.path.insert(0, str(SCRIPTS))
     spec = importlib.util.spec_from_file_location(path.stem, path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # dataclasses resolve annotations through sys.modules
