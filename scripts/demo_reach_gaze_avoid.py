@@ -110,7 +110,6 @@ def run_variant(name: str, duration: float, dt: float, progress: bool = False) -
                          level_weights=[1.0, 1e-1, 1e-2, 1e-7])
     # The hand's collision capsule is ~5 cm thick: route the hand point that much farther out.
     router = ViaPointRouter(clearance=SAFETY_DISTANCE + 0.08, margin=0.03)
-    n = int(round(duration / dt))
     log_t, log_d, log_e, log_g, log_mode = [], [], [], [], []
 
     def before_step(t, q, v):

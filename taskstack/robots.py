@@ -17,7 +17,7 @@ from __future__ import annotations
 import importlib.metadata
 import os
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Sequence
 
@@ -44,14 +44,12 @@ class RobotSpec:
         end_frame: Default end-effector frame name (used by demos).
         locked_joints: Joints locked by default (fingers, grippers).
         srdf: SRDF path relative to the same directory, if the robot ships one.
-        camera_frame: Frame that carries a wrist camera, if any (gaze tasks).
     """
 
     urdf: str
     end_frame: str
     locked_joints: tuple[str, ...] = ()
     srdf: str | None = None
-    camera_frame: str | None = None
 
 
 #: Arms of example-robot-data known by name.
@@ -64,7 +62,6 @@ KNOWN_ROBOTS: dict[str, RobotSpec] = {
         "panda_hand_tcp",
         locked_joints=("panda_finger_joint1", "panda_finger_joint2"),
         srdf="panda_description/srdf/panda.srdf",
-        camera_frame="panda_hand",
     ),
     "xarm7": RobotSpec("xarm_description/urdf/xarm7.urdf", "link_eef", srdf="xarm_description/srdf/xarm7.srdf"),
     "z1": RobotSpec(
@@ -148,7 +145,6 @@ class RobotModel:
         package_dirs: Sequence[Path],
         end_frame: str | None = None,
         srdf_path: Path | None = None,
-        camera_frame: str | None = None,
     ):
         self.name = name
         self.urdf_path = Path(urdf_path)
@@ -158,7 +154,6 @@ class RobotModel:
         self.package_dirs = [Path(p) for p in package_dirs]
         self.end_frame = end_frame
         self.srdf_path = srdf_path
-        self.camera_frame = camera_frame
         self.kinematics = Kinematics(model)
         # Frame lookup by name; where a body and a joint frame share a name, the body wins.
         rank = {pin.FrameType.OP_FRAME: 0, pin.FrameType.BODY: 1, pin.FrameType.FIXED_JOINT: 2, pin.FrameType.JOINT: 3}
@@ -381,5 +376,4 @@ def load_robot(
         candidate = example_robot_data_share() / "example-robot-data" / "robots" / spec.srdf
         srdf = candidate if candidate.is_file() else None
     end_frame = spec.end_frame if spec else None
-    camera = spec.camera_frame if spec else None
-    return RobotModel(name, urdf_path, full, model, locked_values, package_dirs, end_frame, srdf, camera)
+    return RobotModel(name, urdf_path, full, model, locked_values, package_dirs, end_frame, srdf)

@@ -53,7 +53,7 @@ from .constraints import LinearInequality
 from .exceptions import InvalidParameterError
 from .inequalities import InequalityTerm
 from .kinematics import Kinematics
-from .solvers.backends import INF, QPBackend, QPResult, SolveStatus, make_backend
+from .solvers.backends import INF, QPBackend, SolveStatus, make_backend
 from .tasks.base import LeastSquaresTerm, Task, is_identity_weight
 
 MODES = ("strict", "soft")

@@ -15,16 +15,13 @@ and the pose error then converges; the blend keeps q̈ from jumping.
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from _support import load_script
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "demo_priorities.py"
 DURATION = 3.5  # s: long enough for the strict levels to settle and the pose to converge after the switch at ~1.7 s
 
 

@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import pytest
 from _support import load_script
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "demo_reach_gaze_avoid.py"
 KEYS = {"min_distance_m", "safety_distance_m", "final_reach_error_m", "final_gaze_error_deg", "time_to_reach_s",
         "solver_failures", "success"}
 

@@ -10,7 +10,6 @@ settling time solves (1 + ωt) e^{−ωt} = 0.02: ≈ 3.37 s.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import subprocess

@@ -92,8 +92,7 @@ from ..constraints import LinearInequality
 from ..exceptions import InvalidParameterError, UnknownFrameError
 from ..inequalities import InequalityTerm
 from ..kinematics import Kinematics
-from .geometry import (FCL_RANK, fallback_normal, fcl_query, segment_box_closest_points,
-                       segment_closest_points)
+from .geometry import FCL_RANK, fallback_normal, fcl_query, segment_box_closest_points
 from .obstacles import Obstacle
 from .pairs import PairSelection, select_self_collision_pairs
 from .shapes import RobotCollisionModel, Shape, robot_collision_model
