@@ -16,7 +16,6 @@ and the pose error then converges; the blend keeps q̈ from jumping.
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
