@@ -1,0 +1,197 @@
+"""A thin PyBullet world around one fixed-base arm of taskstack (environment issue, item 1).
+
+One physics client per world: ``DIRECT`` unless ``render_mode="human"``
+(never a GUI in tests or CI). The robot is the example-robot-data URDF that
+taskstack's :class:`~taskstack.robots.RobotModel` was built from, its
+``package://`` URIs resolved through the installed example-robot-data share
+directory, with a fixed base. The controlled joints are mapped by name to
+PyBullet joint indices; locked joints (the Panda's fingers) are held at
+their lock positions. PyBullet's default velocity motors are disabled on
+the controlled joints so that torques act alone.
+
+Obstacles of a :mod:`taskstack.collision` scene are mirrored as bodies
+(collision-free markers: the QP avoids them, the physics does not need to
+push back), and :meth:`PyBulletWorld.sync_obstacles` copies their poses.
+
+Units: rad, rad/s, N·m; PyBullet's time step in s.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from taskstack.exceptions import InvalidParameterError
+from taskstack.robots import RobotModel, example_robot_data_share
+
+RENDER_MODES = (None, "rgb_array", "human")
+
+
+def _pybullet():
+    import pybullet  # imported lazily: `import envs` must stay cheap
+
+    return pybullet
+
+
+class PyBulletWorld:
+    """PyBullet client with the robot (fixed base), an optional floor, and obstacle markers.
+
+    Args:
+        robot: The taskstack robot; its URDF is loaded.
+        render_mode: ``None``/``"rgb_array"`` (``DIRECT``) or ``"human"`` (GUI).
+        time_step: Physics step (s), default 1 ms.
+        gravity: Gravity vector (m/s²) in the world frame.
+        floor: Add a static ground plane at z = 0.
+
+    Attributes:
+        client: The physics client id.
+        body: PyBullet body id of the robot.
+        joint_indices: PyBullet joint index of each controlled joint, in taskstack's v order.
+
+    Raises:
+        InvalidParameterError: unknown render mode, a controlled joint PyBullet does not list,
+            or a robot whose joints are not all 1-DoF.
+    """
+
+    def __init__(self, robot: RobotModel, *, render_mode: str | None = None, time_step: float = 1e-3,
+                 gravity=(0.0, 0.0, -9.81), floor: bool = True):
+        if render_mode not in RENDER_MODES:
+            raise InvalidParameterError(f"unknown render_mode {render_mode!r}; valid: {RENDER_MODES}")
+        if robot.model.nq != robot.model.nv:
+            raise InvalidParameterError(f"robot {robot.name!r} has nq={robot.nq} != nv={robot.nv}; "
+                                        "only 1-DoF joints are mapped to PyBullet")
+        p = _pybullet()
+        self._p = p
+        self.robot = robot
+        self.render_mode = render_mode
+        self.time_step = float(time_step)
+        self.client = p.connect(p.GUI if render_mode == "human" else p.DIRECT)
+        self._closed = False
+        cid = self.client
+        p.setAdditionalSearchPath(str(example_robot_data_share()), physicsClientId=cid)
+        p.setGravity(*gravity, physicsClientId=cid)
+        p.setTimeStep(self.time_step, physicsClientId=cid)
+        self.floor = None
+        if floor:
+            plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid)
+            self.floor = p.createMultiBody(0, plane, physicsClientId=cid)
+        self.body = p.loadURDF(str(robot.urdf_path), useFixedBase=True,
+                               flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cid)
+        by_name = {}
+        for j in range(p.getNumJoints(self.body, physicsClientId=cid)):
+            info = p.getJointInfo(self.body, j, physicsClientId=cid)
+            by_name[info[1].decode()] = j
+        missing = [n for n in robot.joint_names if n not in by_name]
+        if missing:
+            raise InvalidParameterError(f"PyBullet's model of {robot.urdf_path.name} has no joints {missing}; "
+                                        f"it lists {sorted(by_name)}")
+        self.joint_indices = [by_name[n] for n in robot.joint_names]
+        self._locked = [(by_name[n], float(q[0])) for n, q in robot.locked_joints.items() if n in by_name]
+        # Torque control: switch off the default velocity motors of the controlled joints.
+        p.setJointMotorControlArray(self.body, self.joint_indices, p.VELOCITY_CONTROL,
+                                    forces=[0.0] * len(self.joint_indices), physicsClientId=cid)
+        for j, value in self._locked:
+            p.resetJointState(self.body, j, value, 0.0, physicsClientId=cid)
+            p.setJointMotorControl2(self.body, j, p.POSITION_CONTROL, targetPosition=value, force=1e3,
+                                    physicsClientId=cid)
+        self._markers: dict[int, int] = {}
+
+    # ------------------------------------------------------------------ state
+    def reset(self, q, v=None) -> None:
+        """Set the controlled joints to (q, v) (rad, rad/s) instantly."""
+        q, v = self.robot.check_configuration(q, v)
+        for j, qi, vi in zip(self.joint_indices, q, v):
+            self._p.resetJointState(self.body, j, float(qi), float(vi), physicsClientId=self.client)
+
+    def measured_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """(q, v) of the controlled joints as PyBullet has them (rad, rad/s)."""
+        states = self._p.getJointStates(self.body, self.joint_indices, physicsClientId=self.client)
+        return np.array([s[0] for s in states]), np.array([s[1] for s in states])
+
+    def apply_torques(self, tau) -> None:
+        """Joint torques (N·m) for the next physics steps, clipped to the URDF effort limits."""
+        tau = np.asarray(tau, dtype=float)
+        if tau.shape != (self.robot.nv,) or not np.all(np.isfinite(tau)):
+            raise InvalidParameterError(f"torques must be {self.robot.nv} finite values, got {tau}")
+        limit = self.robot.effort_limit
+        tau = np.clip(tau, -limit, limit)
+        self._p.setJointMotorControlArray(self.body, self.joint_indices, self._p.TORQUE_CONTROL,
+                                          forces=tau.tolist(), physicsClientId=self.client)
+
+    def step(self, n: int = 1) -> None:
+        """Advance the physics by ``n`` time steps."""
+        for _ in range(int(n)):
+            self._p.stepSimulation(physicsClientId=self.client)
+
+    def link_pose(self, link: str) -> pin.SE3:
+        """World pose of a URDF link's frame as PyBullet computes it."""
+        p = self._p
+        for j in range(p.getNumJoints(self.body, physicsClientId=self.client)):
+            if p.getJointInfo(self.body, j, physicsClientId=self.client)[12].decode() == link:
+                st = p.getLinkState(self.body, j, computeForwardKinematics=True, physicsClientId=self.client)
+                pos, quat = st[4], st[5]  # URDF link frame (not the inertial frame)
+                return pin.SE3(pin.Quaternion(quat[3], *quat[:3]).toRotationMatrix(), np.array(pos))
+        raise InvalidParameterError(f"PyBullet body has no link {link!r}")
+
+    # -------------------------------------------------------------- obstacles
+    def sync_obstacles(self, obstacles: Sequence) -> None:
+        """Create (first call) and move marker bodies for :class:`taskstack.collision.Obstacle` s."""
+        p, cid = self._p, self.client
+        for ob in obstacles:
+            marker = self._markers.get(id(ob))
+            pose = ob.shape_pose
+            if marker is None:
+                marker = p.createMultiBody(0, -1, self._visual(ob.shape), physicsClientId=cid)
+                self._markers[id(ob)] = marker
+            quat = pin.Quaternion(pose.rotation)
+            p.resetBasePositionAndOrientation(marker, pose.translation.tolist(),
+                                              [quat.x, quat.y, quat.z, quat.w], physicsClientId=cid)
+
+    def _visual(self, shape) -> int:
+        """A PyBullet visual shape for a taskstack primitive (capsule and cylinder axes are z in both)."""
+        p, cid, color = self._p, self.client, [0.9, 0.3, 0.2, 0.8]
+        if shape.kind == "sphere":
+            return p.createVisualShape(p.GEOM_SPHERE, radius=shape.radius, rgbaColor=color, physicsClientId=cid)
+        if shape.kind == "box":
+            return p.createVisualShape(p.GEOM_BOX, halfExtents=[0.5 * s for s in shape.size], rgbaColor=color,
+                                       physicsClientId=cid)
+        geom = p.GEOM_CAPSULE if shape.kind == "capsule" else p.GEOM_CYLINDER
+        return p.createVisualShape(geom, radius=shape.radius, length=shape.length, rgbaColor=color,
+                                   physicsClientId=cid)
+
+    def marker_position(self, obstacle) -> np.ndarray:
+        """Position (m) of an obstacle's marker body."""
+        pos, _ = self._p.getBasePositionAndOrientation(self._markers[id(obstacle)], physicsClientId=self.client)
+        return np.array(pos)
+
+    # -------------------------------------------------------------- rendering
+    def render(self, width: int = 320, height: int = 240, target=(0.3, 0.0, 0.4), distance: float = 1.6,
+               yaw: float = 50.0, pitch: float = -30.0) -> np.ndarray:
+        """An RGB image (height, width, 3) uint8 from TinyRenderer (headless, shadows off)."""
+        p = self._p
+        view = p.computeViewMatrixFromYawPitchRoll(list(target), distance, yaw, pitch, 0.0, 2)
+        proj = p.computeProjectionMatrixFOV(60.0, width / height, 0.05, 10.0)
+        _, _, rgba, _, _ = p.getCameraImage(width, height, view, proj, shadow=0, renderer=p.ER_TINY_RENDERER,
+                                            physicsClientId=self.client)
+        return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3]
+
+    # ------------------------------------------------------------------ close
+    @property
+    def closed(self) -> bool:
+        """True once :meth:`close` ran."""
+        return self._closed
+
+    def close(self) -> None:
+        """Disconnect the physics client; calling it again does nothing."""
+        if not self._closed:
+            self._closed = True
+            try:
+                self._p.disconnect(physicsClientId=self.client)
+            except self._p.error:  # already gone (e.g. the GUI window was closed by the user)
+                pass
+
+    def __del__(self):
+        if not getattr(self, "_closed", True):
+            self.close()
