@@ -22,7 +22,10 @@ Usage::
 
 writes ``DIR/<variant>.png`` (minimum robot–obstacle distance with d_s, reach
 error, gaze angle error vs time) and ``DIR/summary.json``. ``--sim pybullet``
-comes with the PyBullet environment.
+runs the same controllers in PyBullet from the measured state, with computed
+torque (:mod:`envs.tracking`; 1 kHz physics, 100 Hz control), adds
+``joint_tracking_error_rad`` to the summary, and with ``--gif`` writes an
+animation per variant.
 """
 
 from __future__ import annotations
@@ -89,8 +92,9 @@ class VariantResult:
     summary: dict
 
 
-def run_variant(name: str, duration: float, dt: float, progress: bool = False) -> VariantResult:
-    """Simulate one variant on the kinematic double integrator."""
+def run_variant(name: str, duration: float, dt: float, progress: bool = False, sim: str = "kinematic",
+                gif: Path | None = None) -> VariantResult:
+    """Simulate one variant on the kinematic double integrator or in PyBullet (computed torque)."""
     moving = name.startswith("moving")
     mode = name.split("_")[1]
     robot = ts.load_robot("panda")
@@ -124,7 +128,34 @@ def run_variant(name: str, duration: float, dt: float, progress: bool = False) -
         log_g.append(float(np.degrees(gaze.gaze_angle(kin))))
         log_mode.append(router.mode)
 
-    traj = ts.simulate(stack, Q_START, dt=dt, duration=duration, before_step=before_step, progress=progress)
+    tracking = None
+    if sim == "kinematic":
+        traj = ts.simulate(stack, Q_START, dt=dt, duration=duration, before_step=before_step, progress=progress)
+        failures = traj.solver_failures
+    else:
+        from envs.tracking import run_in_pybullet
+        from envs.world import PyBulletWorld
+
+        world = PyBulletWorld(robot, render_mode="rgb_array" if gif else None)
+        frames = []
+
+        def pybullet_step(t, q, v):
+            before_step(t, q, v)
+            world.sync_obstacles([ball])
+            if gif is not None and len(log_t) % 5 == 1:
+                frames.append(world.render(width=320, height=240, target=(0.3, 0.1, 0.45), distance=1.3, yaw=70.0))
+
+        try:
+            run = run_in_pybullet(stack, world, Q_START, duration=duration, control_dt=dt, before_step=pybullet_step)
+        finally:
+            world.close()
+        failures = run.solver_failures
+        tracking = float(run.tracking_error.max())
+        if gif is not None and frames:
+            from PIL import Image
+
+            images = [Image.fromarray(f) for f in frames]
+            images[0].save(gif, save_all=True, append_images=images[1:], duration=50, loop=0)
     t = np.asarray(log_t)
     d = np.asarray(log_d)
     e = np.asarray(log_e)
@@ -137,11 +168,13 @@ def run_variant(name: str, duration: float, dt: float, progress: bool = False) -
         "final_reach_error_m": float(e[-1]),
         "final_gaze_error_deg": float(g[-1]),
         "time_to_reach_s": time_to_reach,
-        "solver_failures": int(traj.solver_failures),
+        "solver_failures": int(failures),
         "success": bool(d.min() >= SAFETY_DISTANCE - 0.005 and e[-1] < REACH_TOLERANCE
-                        and g[-1] < GAZE_TOLERANCE_DEG and traj.solver_failures == 0),
+                        and g[-1] < GAZE_TOLERANCE_DEG and failures == 0),
         "detours": sum(m == "detour" for _, m in router.events),
     }
+    if tracking is not None:
+        summary["joint_tracking_error_rad"] = tracking
     return VariantResult(t, d, e, g, log_mode, summary)
 
 
@@ -184,21 +217,21 @@ def plot_variant(name: str, res: VariantResult, path: Path) -> None:
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sim", choices=["kinematic", "pybullet"], default="kinematic",
-                        help="kinematic double integrator (default) or PyBullet (with the environment issue)")
+                        help="kinematic double integrator (default) or PyBullet with computed torque (1 kHz physics)")
     parser.add_argument("--out", type=Path, required=True, help="output directory")
     parser.add_argument("--duration", type=float, default=6.0, help="simulated time per variant (s)")
     parser.add_argument("--dt", type=float, default=0.01, help="control period (s)")
     parser.add_argument("--variant", action="append", choices=VARIANTS, help="run only this variant (repeatable)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     parser.add_argument("--progress", action="store_true", help="show a progress bar per variant")
+    parser.add_argument("--gif", action="store_true", help="with --sim pybullet: also write DIR/<variant>.gif")
     args = parser.parse_args(argv)
-    if args.sim != "kinematic":
-        parser.error("--sim pybullet needs the PyBullet environment (envs/), which does not exist yet")
     args.out.mkdir(parents=True, exist_ok=True)
     tic = time.perf_counter()
     summary, results = {}, {}
     for name in args.variant or VARIANTS:
-        res = run_variant(name, args.duration, args.dt, args.progress)
+        gif = args.out / f"{name}.gif" if (args.gif and args.sim == "pybullet") else None
+        res = run_variant(name, args.duration, args.dt, args.progress, sim=args.sim, gif=gif)
         results[name] = res
         summary[name] = res.summary
         if not args.no_plots:
@@ -209,6 +242,8 @@ def main(argv: list[str] | None = None) -> dict:
         t_reach = "-" if s["time_to_reach_s"] is None else f"{s['time_to_reach_s']:.2f}"
         print(f"{name:<15}{100 * s['min_distance_m']:>11.2f}{1000 * s['final_reach_error_m']:>11.2f}"
               f"{s['final_gaze_error_deg']:>10.3f}{t_reach:>12}{s['solver_failures']:>7}  {s['success']}")
+    if args.sim == "pybullet":
+        print("joint tracking error (rad): " + ", ".join(f"{n} {s['joint_tracking_error_rad']:.2e}" for n, s in summary.items()))
     print(f"d_s = {100 * SAFETY_DISTANCE:.0f} cm; wrote {args.out} in {time.perf_counter() - tic:.1f} s")
     return {"summary": summary, "results": results}
 

@@ -59,7 +59,18 @@ def test_figures_are_written(tmp_path):
     assert png.is_file() and png.stat().st_size > 20_000
 
 
-def test_pybullet_sim_is_refused_until_the_environment_exists(tmp_path):
+def test_pybullet_variant_tracks_the_qp_and_keeps_the_safety_distance(tmp_path):
+    """--sim pybullet: the same controller from the measured PyBullet state, computed torque at 1 kHz.
+
+    The static strict variant still reaches and looks while keeping d_s − 5 mm, and the joints
+    track the QP's integrated references within 0.01 rad.
+    """
+    pytest.importorskip("pybullet")
     demo = load_demo()
-    with pytest.raises(SystemExit):
-        demo.main(["--sim", "pybullet", "--out", str(tmp_path)])
+    result = demo.main(["--sim", "pybullet", "--out", str(tmp_path), "--variant", "static_strict", "--no-plots"])
+    s = result["summary"]["static_strict"]
+    assert s["min_distance_m"] >= s["safety_distance_m"] - 0.005
+    assert s["final_reach_error_m"] < 0.01
+    assert s["final_gaze_error_deg"] < 1.0
+    assert s["solver_failures"] == 0
+    assert s["joint_tracking_error_rad"] < 0.01

@@ -1,0 +1,109 @@
+"""Low-level loop: the QP's q̈ executed in PyBullet by computed torque (environment issue, item 2).
+
+Each control step reads the *measured* PyBullet state, asks the taskstack
+controller for q̈, and integrates joint references with the same
+semi-implicit Euler the QP bounds assume (``v_ref⁺ = v_ref + δt q̈``,
+``q_ref⁺ = q_ref ⊕ δt v_ref⁺``). During the control step's physics substeps
+the torque is computed from the current measured state::
+
+    τ = RNEA(q, v, q̈ + K_p (q_ref ⊖ q) + K_d (v_ref − v))        (N·m)
+
+i.e. inverse dynamics of the commanded acceleration plus a joint PD on the
+integrated references, on the same URDF as PyBullet's model. The joint
+tracking error ``‖q_ref − q‖∞`` (rad) is logged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from taskstack._validation import as_scalar
+from taskstack.solvers.backends import SolveStatus
+
+
+class ComputedTorque:
+    """Inverse dynamics of a commanded q̈ with a joint PD on references.
+
+    Args:
+        robot: The taskstack robot (its reduced model gives M(q) and h(q, v)).
+        kp: PD stiffness (1/s²); default 400.
+        kd: PD damping (1/s); default ``2 √kp``.
+    """
+
+    def __init__(self, robot, kp: float = 400.0, kd: float | None = None):
+        self.robot = robot
+        self.kp = as_scalar("kp", kp, minimum=0.0)
+        self.kd = 2.0 * np.sqrt(self.kp) if kd is None else as_scalar("kd", kd, minimum=0.0)
+        self._data = robot.model.createData()
+
+    def torque(self, q, v, q_ref, v_ref, qdd) -> np.ndarray:
+        """τ (N·m) for measured (q, v), references (q_ref, v_ref) and commanded q̈ (rad/s²)."""
+        model = self.robot.model
+        a = qdd + self.kp * pin.difference(model, q, q_ref) + self.kd * (v_ref - v)
+        return pin.rnea(model, self._data, q, v, a)
+
+
+@dataclass
+class PyBulletRun:
+    """Log of a PyBullet run, one row per control step (state measured before the step)."""
+
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    qdd: np.ndarray
+    tracking_error: np.ndarray
+    status: list = field(default_factory=list)
+
+    @property
+    def solver_failures(self) -> int:
+        """Control steps whose solve was not optimal."""
+        return sum(s is not SolveStatus.OPTIMAL for s in self.status)
+
+
+def run_in_pybullet(controller, world, q0, *, duration: float, control_dt: float = 0.01, tracker=None,
+                    before_step=None) -> PyBulletRun:
+    """Run ``controller`` (``step(q, v)`` → output with ``qdd``, ``status``) on ``world`` for ``duration`` s.
+
+    Args:
+        controller: A taskstack controller on ``world.robot``.
+        world: An :class:`envs.world.PyBulletWorld`; its ``time_step`` must divide ``control_dt``.
+        q0: Start configuration (rad); the robot starts at rest.
+        control_dt: Control period (s); ``control_dt / world.time_step`` physics substeps per step.
+        tracker: A :class:`ComputedTorque`; default one with its default gains.
+        before_step: Called as ``before_step(t, q, v)`` with the measured state before each step.
+    """
+    robot = world.robot
+    control_dt = as_scalar("control_dt", control_dt, minimum=0.0, strict=True)
+    substeps = int(round(control_dt / world.time_step))
+    if substeps < 1 or abs(substeps * world.time_step - control_dt) > 1e-9:
+        raise ValueError(f"control_dt={control_dt} s must be a multiple of the physics step {world.time_step} s")
+    tracker = ComputedTorque(robot) if tracker is None else tracker
+    world.reset(q0)
+    q_ref, v_ref = np.asarray(q0, dtype=float).copy(), np.zeros(robot.nv)
+    n = int(round(duration / control_dt))
+    log = PyBulletRun(np.arange(n) * control_dt, np.empty((n, robot.nq)), np.empty((n, robot.nv)),
+                      np.empty((n, robot.nv)), np.empty(n))
+    model = robot.model
+    for k in range(n):
+        q, v = world.measured_state()
+        if before_step is not None:
+            before_step(log.t[k], q, v)
+        out = controller.step(q, v)
+        log.q[k], log.v[k], log.qdd[k] = q, v, out.qdd
+        log.status.append(out.status)
+        log.tracking_error[k] = float(np.abs(pin.difference(model, q, q_ref)).max())
+        # References for the end of this control step, reached by the substeps.
+        v_next = v_ref + control_dt * out.qdd
+        q_next = pin.integrate(model, q_ref, control_dt * v_next)
+        for i in range(substeps):
+            s = (i + 1) / substeps
+            qm, vm = world.measured_state()
+            q_i = pin.interpolate(model, q_ref, q_next, s)
+            v_i = v_ref + s * (v_next - v_ref)
+            world.apply_torques(tracker.torque(qm, vm, q_i, v_i, out.qdd))
+            world.step()
+        q_ref, v_ref = q_next, v_next
+    return log

@@ -1,0 +1,64 @@
+"""Computed-torque execution of the QP's q̈ in PyBullet (envs/tracking.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import taskstack as ts
+
+pytest.importorskip("pybullet")
+from envs.tracking import ComputedTorque, run_in_pybullet  # noqa: E402
+from envs.world import PyBulletWorld  # noqa: E402
+
+Q0 = {"panda": np.array([0.0, -0.4, 0.0, -2.2, 0.0, 1.9, 0.8]), "ur5": np.array([0.0, -1.2, 1.4, -1.5, -1.5, 0.3])}
+
+
+def test_joint_tracking_error_stays_below_5_mrad_on_a_fast_posture_move(robot):
+    """A posture step of 0.4 rad on every joint (k_p = 25, joint bounds hard): the measured joints stay within
+    5 mrad of the integrated references, and the arm ends at the target (< 1 mrad).
+
+    No floor: the UR5 would otherwise hit the ground on this move, which is contact, not tracking.
+    """
+    q0 = Q0[robot.name]
+    target = q0 + 0.4
+    stack = ts.TaskStack(robot, [ts.PostureTask(robot, target, kp=25.0)], hard=[ts.JointBounds(robot, 0.01)])
+    world = PyBulletWorld(robot, floor=False)
+    try:
+        run = run_in_pybullet(stack, world, q0, duration=2.0, control_dt=0.01)
+        q_final, _ = world.measured_state()
+    finally:
+        world.close()
+    assert run.solver_failures == 0
+    assert np.abs(run.qdd).max() > 1.0, "the move must be fast enough to test tracking"
+    assert run.tracking_error.max() < 5e-3
+    assert np.abs(q_final - target).max() < 1e-3
+
+
+def test_without_the_inverse_dynamics_the_same_pd_tracks_worse(panda):
+    """The RNEA feed-forward matters: PD alone (zero commanded q̈ in the torque law) lags by far more."""
+    q0 = Q0["panda"]
+
+    class PDOnly(ComputedTorque):
+        def torque(self, q, v, q_ref, v_ref, qdd):
+            return self.kp * (q_ref - q) + self.kd * (v_ref - v)
+
+    errors = []
+    for tracker in (ComputedTorque(panda), PDOnly(panda)):
+        stack = ts.TaskStack(panda, [ts.PostureTask(panda, q0 + 0.4, kp=25.0)], hard=[ts.JointBounds(panda, 0.01)])
+        world = PyBulletWorld(panda, floor=False)
+        try:
+            errors.append(run_in_pybullet(stack, world, q0, duration=1.0, tracker=tracker).tracking_error.max())
+        finally:
+            world.close()
+    assert errors[1] > 5 * errors[0]
+
+
+def test_control_period_must_be_a_multiple_of_the_physics_step(panda):
+    world = PyBulletWorld(panda, time_step=1e-3)
+    try:
+        stack = ts.TaskStack(panda, [ts.PostureTask(panda, Q0["panda"])])
+        with pytest.raises(ValueError, match="multiple"):
+            run_in_pybullet(stack, world, Q0["panda"], duration=0.1, control_dt=0.0105)
+    finally:
+        world.close()
