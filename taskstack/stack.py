@@ -35,15 +35,21 @@ needs anyway) splits V into the rank part and the rest, and
 * a level left with ``dim z = 0`` is reported without a solve (nothing left).
 
 Inequality locks ``C_j x ≤ c_j + s_j*`` and hard constraints are carried into
-z-space as ``C Z z ≤ c − C x̂``.
+z-space as ``C Z z ≤ c − C x̂``, widened where needed so that ``z = 0`` stays
+feasible: the levels above may sit on a bound up to their solver's tolerance,
+and a lower level must never fail over it. Rows the locks made constant
+(``C Z ≈ 0``) are dropped.
+
+Robustness: a level whose rows are not finite is skipped and reported
+``NON_FINITE_INPUT`` (the levels above keep their solution); non-finite hard
+rows fail the whole step. A level that fails keeps the solution above it.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Iterable, NamedTuple, Sequence
-
-import math
 
 import eigenpy
 import numpy as np
