@@ -139,18 +139,6 @@ def rotation_angle(R) -> np.ndarray:
     return np.arccos(np.clip(c, -1.0, 1.0))
 
 
-def frame_poses(robot: ts.RobotModel, frame_id: int, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Origins (T, 3) (m) and rotations (T, 3, 3) of a frame along a trajectory (private pin.Data)."""
-    data = robot.model.createData()
-    origins = np.empty((len(Q), 3))
-    rotations = np.empty((len(Q), 3, 3))
-    for k, q in enumerate(Q):
-        pin.framesForwardKinematics(robot.model, data, q)
-        M = data.oMf[frame_id]
-        origins[k], rotations[k] = M.translation, M.rotation
-    return origins, rotations
-
-
 # --------------------------------------------------------------------------- part 1
 @dataclass
 class ConflictSetup:
@@ -259,7 +247,7 @@ def run_position_then_pose(robot: ts.RobotModel, duration: float, dt: float) -> 
     ctrl0, _, _ = _switching_controller(robot, target, dt, 0.0)
     traj0 = ts.simulate(ctrl0, Q0, dt=dt, duration=duration)
 
-    origins, rotations = frame_poses(robot, robot.frame_id(FRAME_POSE), traj.q)
+    origins, rotations = ts.frame_poses(robot, robot.frame_id(FRAME_POSE), traj.q)
     points = np.einsum("tij,nj->tni", rotations, pose.points) + origins[:, None, :]  # (T, 3, 3) world points
     pose_err = np.linalg.norm((points - pose.reference[0][None]).reshape(len(traj.t), -1), axis=1)
     return SwitchRun(traj, ctrl, position, pose, target, np.linalg.norm(origins - target.translation, axis=1),

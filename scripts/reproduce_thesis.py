@@ -205,21 +205,6 @@ class Reference:
     se3: Run
 
 
-def frame_poses(robot: ts.RobotModel, frame_id: int, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Forward kinematics of one frame along a trajectory: origins (T, 3) (m) and rotations (T, 3, 3).
-
-    Uses a private ``pin.Data``, so the robot's per-step kinematics buffer is untouched.
-    """
-    data = robot.model.createData()
-    origins = np.empty((len(Q), 3))
-    rotations = np.empty((len(Q), 3, 3))
-    for k, q in enumerate(Q):
-        pin.framesForwardKinematics(robot.model, data, q)
-        M = data.oMf[frame_id]
-        origins[k], rotations[k] = M.translation, M.rotation
-    return origins, rotations
-
-
 def run_reference(duration: float = 6.0, dt: float = 0.01, progress: bool = False) -> Reference:
     """Simulate the reference reach with task points (PoseTask) and with the SE(3) task."""
     robot = ts.load_robot(ROBOT)
@@ -230,7 +215,7 @@ def run_reference(duration: float = 6.0, dt: float = 0.01, progress: bool = Fals
 
     pose_task = ts.PoseTask(robot, FRAME, target, length=POINT_LENGTH, kp=KP, name="task_points")
     traj_tp = ts.simulate(ts.SoftController(robot, [pose_task]), q0, dt=dt, duration=duration, progress=progress)
-    origin, rot = frame_poses(robot, fid, traj_tp.q)
+    origin, rot = ts.frame_poses(robot, fid, traj_tp.q)
     tp = Run(traj_tp, origin, origin - target.translation, rotation_angle(target.rotation.T @ rot))
 
     se3_task = ts.SE3Task(robot, FRAME, target, kp=KP, name="se3")

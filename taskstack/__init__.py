@@ -52,7 +52,7 @@ from .switching import (
     Transition,
     UnknownPhaseError,
 )
-from .simulation import TaskLog, Trajectory, integrate, simulate
+from .simulation import TaskLog, Trajectory, frame_poses, integrate, simulate
 from .solvers import QPResult, SoftWeightedSolver, SolveStatus, available_solvers, make_backend
 from .tasks import (
     DEFAULT_CAMERAS,

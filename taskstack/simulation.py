@@ -79,6 +79,31 @@ class Trajectory:
         return err.reshape(err.shape[0], -1, 3)
 
 
+def frame_poses(robot, frame, Q) -> tuple[np.ndarray, np.ndarray]:
+    """Forward kinematics of one frame along a logged trajectory.
+
+    Args:
+        robot: The :class:`~taskstack.robots.RobotModel`.
+        frame: Frame name or index.
+        Q: Configurations, shape (T, nq) (e.g. ``Trajectory.q``).
+
+    Returns:
+        Origins (T, 3) (m) and rotations (T, 3, 3) in the world frame. Uses a
+        private ``pin.Data``: the robot's per-step kinematics buffer is untouched.
+    """
+    frame_id = robot.frame_id(frame) if isinstance(frame, str) else int(frame)
+    model = robot.model
+    data = model.createData()
+    Q = np.asarray(Q, dtype=float)
+    origins = np.empty((len(Q), 3))
+    rotations = np.empty((len(Q), 3, 3))
+    for k, q in enumerate(Q):
+        pin.framesForwardKinematics(model, data, q)
+        M = data.oMf[frame_id]
+        origins[k], rotations[k] = M.translation, M.rotation
+    return origins, rotations
+
+
 def simulate(
     controller,
     q0,
