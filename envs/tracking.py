@@ -63,6 +63,55 @@ class PyBulletRun:
         return sum(s is not SolveStatus.OPTIMAL for s in self.status)
 
 
+class TrackedExecution:
+    """Executes controller steps in a :class:`envs.world.PyBulletWorld` by computed torque.
+
+    Holds the integrated joint references; :meth:`control_step` runs one control period.
+
+    Args:
+        controller: A taskstack controller on ``world.robot`` (``step(q, v)`` → output with ``qdd``).
+        world: The PyBullet world; its ``time_step`` must divide ``control_dt``.
+        control_dt: Control period (s).
+        tracker: A :class:`ComputedTorque`; default one with its default gains.
+    """
+
+    def __init__(self, controller, world, control_dt: float = 0.01, tracker: ComputedTorque | None = None):
+        self.controller = controller
+        self.world = world
+        self.control_dt = as_scalar("control_dt", control_dt, minimum=0.0, strict=True)
+        self.substeps = int(round(self.control_dt / world.time_step))
+        if self.substeps < 1 or abs(self.substeps * world.time_step - self.control_dt) > 1e-9:
+            raise ValueError(f"control_dt={control_dt} s must be a multiple of the physics step {world.time_step} s")
+        self.tracker = ComputedTorque(world.robot) if tracker is None else tracker
+        self.reset(world.measured_state()[0])
+
+    def reset(self, q0) -> None:
+        """Put the robot at rest at ``q0`` (rad) and the references on it."""
+        self.world.reset(q0)
+        self.q_ref = np.asarray(q0, dtype=float).copy()
+        self.v_ref = np.zeros(self.world.robot.nv)
+
+    def tracking_error(self, q) -> float:
+        """‖q_ref ⊖ q‖∞ (rad)."""
+        return float(np.abs(pin.difference(self.world.robot.model, q, self.q_ref)).max())
+
+    def control_step(self, q, v):
+        """One control period from the measured (q, v): solve, integrate references, run the substeps."""
+        model, world, dt = self.world.robot.model, self.world, self.control_dt
+        out = self.controller.step(q, v)
+        v_next = self.v_ref + dt * out.qdd
+        q_next = pin.integrate(model, self.q_ref, dt * v_next)
+        for i in range(self.substeps):
+            s = (i + 1) / self.substeps
+            qm, vm = world.measured_state()
+            q_i = pin.interpolate(model, self.q_ref, q_next, s)
+            v_i = self.v_ref + s * (v_next - self.v_ref)
+            world.apply_torques(self.tracker.torque(qm, vm, q_i, v_i, out.qdd))
+            world.step()
+        self.q_ref, self.v_ref = q_next, v_next
+        return out
+
+
 def run_in_pybullet(controller, world, q0, *, duration: float, control_dt: float = 0.01, tracker=None,
                     before_step=None) -> PyBulletRun:
     """Run ``controller`` (``step(q, v)`` → output with ``qdd``, ``status``) on ``world`` for ``duration`` s.
@@ -76,34 +125,17 @@ def run_in_pybullet(controller, world, q0, *, duration: float, control_dt: float
         before_step: Called as ``before_step(t, q, v)`` with the measured state before each step.
     """
     robot = world.robot
-    control_dt = as_scalar("control_dt", control_dt, minimum=0.0, strict=True)
-    substeps = int(round(control_dt / world.time_step))
-    if substeps < 1 or abs(substeps * world.time_step - control_dt) > 1e-9:
-        raise ValueError(f"control_dt={control_dt} s must be a multiple of the physics step {world.time_step} s")
-    tracker = ComputedTorque(robot) if tracker is None else tracker
-    world.reset(q0)
-    q_ref, v_ref = np.asarray(q0, dtype=float).copy(), np.zeros(robot.nv)
-    n = int(round(duration / control_dt))
-    log = PyBulletRun(np.arange(n) * control_dt, np.empty((n, robot.nq)), np.empty((n, robot.nv)),
+    execution = TrackedExecution(controller, world, control_dt, tracker)
+    execution.reset(q0)
+    n = int(round(duration / execution.control_dt))
+    log = PyBulletRun(np.arange(n) * execution.control_dt, np.empty((n, robot.nq)), np.empty((n, robot.nv)),
                       np.empty((n, robot.nv)), np.empty(n))
-    model = robot.model
     for k in range(n):
         q, v = world.measured_state()
         if before_step is not None:
             before_step(log.t[k], q, v)
-        out = controller.step(q, v)
+        log.tracking_error[k] = execution.tracking_error(q)
+        out = execution.control_step(q, v)
         log.q[k], log.v[k], log.qdd[k] = q, v, out.qdd
         log.status.append(out.status)
-        log.tracking_error[k] = float(np.abs(pin.difference(model, q, q_ref)).max())
-        # References for the end of this control step, reached by the substeps.
-        v_next = v_ref + control_dt * out.qdd
-        q_next = pin.integrate(model, q_ref, control_dt * v_next)
-        for i in range(substeps):
-            s = (i + 1) / substeps
-            qm, vm = world.measured_state()
-            q_i = pin.interpolate(model, q_ref, q_next, s)
-            v_i = v_ref + s * (v_next - v_ref)
-            world.apply_torques(tracker.torque(qm, vm, q_i, v_i, out.qdd))
-            world.step()
-        q_ref, v_ref = q_next, v_next
     return log

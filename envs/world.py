@@ -18,6 +18,7 @@ Units: rad, rad/s, N·m; PyBullet's time step in s.
 
 from __future__ import annotations
 
+import os
 from typing import Sequence
 
 import numpy as np
@@ -62,6 +63,10 @@ class PyBulletWorld:
         if robot.model.nq != robot.model.nv:
             raise InvalidParameterError(f"robot {robot.name!r} has nq={robot.nq} != nv={robot.nv}; "
                                         "only 1-DoF joints are mapped to PyBullet")
+        if render_mode == "human" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            # PyBullet's GUI client calls exit() when it cannot reach a display: fail clearly instead.
+            raise InvalidParameterError('render_mode="human" needs a display (DISPLAY is not set); '
+                                        'use render_mode="rgb_array" for headless rendering')
         p = _pybullet()
         self._p = p
         self.robot = robot
@@ -100,10 +105,12 @@ class PyBulletWorld:
 
     # ------------------------------------------------------------------ state
     def reset(self, q, v=None) -> None:
-        """Set the controlled joints to (q, v) (rad, rad/s) instantly."""
+        """Set the controlled joints to (q, v) (rad, rad/s) and the locked ones to their lock positions, at rest."""
         q, v = self.robot.check_configuration(q, v)
         for j, qi, vi in zip(self.joint_indices, q, v):
             self._p.resetJointState(self.body, j, float(qi), float(vi), physicsClientId=self.client)
+        for j, value in self._locked:  # the held joints too: a reset must not depend on the past
+            self._p.resetJointState(self.body, j, value, 0.0, physicsClientId=self.client)
 
     def measured_state(self) -> tuple[np.ndarray, np.ndarray]:
         """(q, v) of the controlled joints as PyBullet has them (rad, rad/s)."""

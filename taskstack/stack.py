@@ -246,6 +246,11 @@ class TaskStack:
                 if not isinstance(self._solver_spec, QPBackend) else self._solver_spec
         return b
 
+    def reset_solvers(self) -> None:
+        """Forget the back-ends' warm starts, so that the next solves do not depend on earlier ones
+        (reproducible episodes)."""
+        self._backends.clear()
+
     @property
     def tasks(self) -> list[Task]:
         """Every equality task, level by level."""
