@@ -114,3 +114,24 @@ def test_rgb_array_render_is_headless(env):
     finally:
         e.close()
         e.close()
+
+
+def test_make_with_the_module_prefix_imports_envs_itself():
+    """gym.make("envs:TaskStack/Reach-v0") works in a fresh interpreter that never imported envs."""
+    import subprocess
+    import sys
+
+    code = ("import gymnasium as gym; e = gym.make('envs:TaskStack/Reach-v0'); "
+            "assert e.spec.max_episode_steps == 50; e.close(); print('ok')")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and "ok" in out.stdout, out.stderr
+
+
+def test_episodes_truncate_at_the_time_limit():
+    e = gym.make("TaskStack/Reach-v0", max_episode_steps=3)
+    try:
+        e.reset(seed=0)
+        flags = [e.step(np.zeros(3, dtype=np.float32))[3] for _ in range(3)]
+    finally:
+        e.close()
+    assert flags == [False, False, True]
