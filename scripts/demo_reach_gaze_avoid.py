@@ -14,7 +14,10 @@ with the obstacle static or moving across the path. Every variant has hard
 joint bounds (DESIGN.md 2.5) and self-collision pairs in the avoidance term
 (DESIGN.md 2.6). A scripted router (``policies.scripted.ViaPointRouter``)
 sends the reach task a via point beside the obstacle while the straight way
-is blocked — reactive avoidance alone stops in front of the obstacle.
+is blocked. Measured without it (static variants): the avoidance rows alone
+also slide the hand around this sphere, but graze d_s (4.9 cm at closest,
+against 6.8 cm with the router) — obstacles placed to trap reactive avoidance
+are the environment issue's scenes.
 
 Usage::
 
