@@ -1,8 +1,8 @@
 """Scripted reference logic: route a reach reference around spherical obstacles.
 
 Reactive avoidance (a distance inequality in the QP) keeps the arm at a safe
-distance but, with the goal straight behind an obstacle, leaves the hand
-stuck in a local minimum in front of it. The :class:`ViaPointRouter` is the
+distance but, with the goal straight behind an obstacle, can leave the hand
+stuck in a local minimum in front of it, or graze the safety distance. The :class:`ViaPointRouter` is the
 small state machine a person would script: while the straight segment from
 the hand to the goal passes too close to an obstacle, send the reach task a
 via point beside the obstacle (on the side the hand already is, biased
