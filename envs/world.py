@@ -82,8 +82,11 @@ class PyBulletWorld:
         if floor:
             plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid)
             self.floor = p.createMultiBody(0, plane, physicsClientId=cid)
-        self.body = p.loadURDF(str(robot.urdf_path), useFixedBase=True,
-                               flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cid)
+        flags = p.URDF_USE_INERTIA_FROM_FILE
+        if render_mode is None:
+            # Nothing is drawn: skip the visual meshes (parsing the .dae files is ~0.4 s of a 0.4 s load).
+            flags |= p.URDF_IGNORE_VISUAL_SHAPES
+        self.body = p.loadURDF(str(robot.urdf_path), useFixedBase=True, flags=flags, physicsClientId=cid)
         by_name = {}
         for j in range(p.getNumJoints(self.body, physicsClientId=cid)):
             info = p.getJointInfo(self.body, j, physicsClientId=cid)
@@ -176,7 +179,13 @@ class PyBulletWorld:
     # -------------------------------------------------------------- rendering
     def render(self, width: int = 320, height: int = 240, target=(0.3, 0.0, 0.4), distance: float = 1.6,
                yaw: float = 50.0, pitch: float = -30.0) -> np.ndarray:
-        """An RGB image (height, width, 3) uint8 from TinyRenderer (headless, shadows off)."""
+        """An RGB image (height, width, 3) uint8 from TinyRenderer (headless, shadows off).
+
+        Raises:
+            InvalidParameterError: the world was made with ``render_mode=None`` (no visual shapes loaded).
+        """
+        if self.render_mode is None:
+            raise InvalidParameterError('this world was made with render_mode=None; use render_mode="rgb_array"')
         p = self._p
         view = p.computeViewMatrixFromYawPitchRoll(list(target), distance, yaw, pitch, 0.0, 2)
         proj = p.computeProjectionMatrixFOV(60.0, width / height, 0.05, 10.0)

@@ -113,6 +113,8 @@ def test_bad_input_is_rejected(panda):
             world.apply_torques([0.0] * (panda.nv + 1))
         with pytest.raises(ts.InvalidParameterError, match="q"):
             world.reset(np.zeros(panda.nv + 2))
+        with pytest.raises(ts.InvalidParameterError, match="rgb_array"):
+            world.render()  # made without a render mode: no visual shapes were loaded
     finally:
         world.close()
 

@@ -6,7 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-pytest.importorskip("pybullet")
+pybullet = pytest.importorskip("pybullet")
 import envs  # noqa: E402,F401  (registers the ids)
 
 
@@ -135,3 +135,40 @@ def test_episodes_truncate_at_the_time_limit():
     finally:
         e.close()
     assert flags == [False, False, True]
+
+
+def test_a_thousand_random_steps_stay_finite_and_optimal():
+    """1000 random actions (episodes reset on termination/truncation): no error, no NaN, every QP optimal."""
+    e = gym.make("TaskStack/Reach-v0")
+    try:
+        e.reset(seed=3)
+        e.action_space.seed(3)
+        for _ in range(1000):
+            obs, reward, terminated, truncated, info = e.step(e.action_space.sample())
+            assert all(np.all(np.isfinite(x)) for x in obs.values()) and np.isfinite(reward)
+            assert info["qp_status"] == ["optimal"]
+            if terminated or truncated:
+                e.reset()
+    finally:
+        e.close()
+
+
+def test_make_close_cycles_leave_no_pybullet_connection_open():
+    clients = []
+    for _ in range(200):
+        e = gym.make("TaskStack/Reach-v0")
+        clients.append(e.unwrapped.world.client)
+        e.close()
+    assert not any(pybullet.isConnected(c) for c in set(clients))
+
+
+def test_sync_vector_env_with_two_envs():
+    vec = gym.vector.SyncVectorEnv([lambda: gym.make("TaskStack/Reach-v0") for _ in range(2)])
+    try:
+        obs, _ = vec.reset(seed=[0, 1])
+        assert obs["desired_goal"].shape == (2, 3)
+        assert not np.allclose(obs["desired_goal"][0], obs["desired_goal"][1])
+        obs, reward, *_ = vec.step(np.zeros((2, 3), dtype=np.float32))
+        assert reward.shape == (2,) and np.all(np.isfinite(reward))
+    finally:
+        vec.close()
