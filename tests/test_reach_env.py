@@ -172,3 +172,19 @@ def test_sync_vector_env_with_two_envs():
         assert reward.shape == (2,) and np.all(np.isfinite(reward))
     finally:
         vec.close()
+
+
+def _make_reach():
+    import envs  # noqa: F401  (registers the ids in the worker process)
+
+    return gym.make("TaskStack/Reach-v0")
+
+
+def test_async_vector_env_with_two_envs():
+    vec = gym.vector.AsyncVectorEnv([_make_reach, _make_reach])
+    try:
+        obs, _ = vec.reset(seed=[0, 1])
+        obs, reward, terminated, truncated, info = vec.step(np.zeros((2, 3), dtype=np.float32))
+        assert obs["observation"].shape[0] == 2 and np.all(np.isfinite(reward))
+    finally:
+        vec.close()
