@@ -232,6 +232,7 @@ class TaskStack:
         # One persistent back-end per strict level (warm starts stay meaningful), one for soft.
         self._backends: dict[object, QPBackend] = {}
         self._eyes: dict[int, np.ndarray] = {}
+        self._B: np.ndarray | None = None  # weighted task rows of every level, laid out by _plan
 
     @staticmethod
     def _check_mode(mode: str) -> str:
@@ -287,7 +288,7 @@ class TaskStack:
 
     def _fill_rows(self, terms_by_level) -> bool:
         """Write the weighted rows √w_i L_i A_i, √w_i L_i b_i in place; False if the layout does not fit."""
-        if not hasattr(self, "_B"):
+        if self._B is None:
             return False
         B, r_all = self._B, self._r
         for lvl, lvl_terms, slices in zip(self.levels, terms_by_level, self._task_slices):
