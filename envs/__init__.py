@@ -1,25 +1,38 @@
 """Gymnasium environments stepped in PyBullet on top of taskstack (the environment issue).
 
 * :mod:`envs.world` — the thin PyBullet wrapper (robot from the same URDF as
-  taskstack's model, torque control, obstacle markers, headless rendering);
+  taskstack's model, torque or position control, obstacle markers, headless rendering);
 * :mod:`envs.tracking` — computed-torque execution of the QP's q̈ from the
   measured state;
-* ``TaskStack/Reach-v0`` (:mod:`envs.reach`) — the agent picks the reach
-  reference, the QP reaches.
+* :mod:`envs.scenes` — scenarios and per-episode scene sampling (pure numpy);
+* :mod:`envs.core` — :class:`~envs.core.TaskStackEnv`, every registered id:
+  the agent picks references and switches, the QP reaches.
 
 Registered on ``import envs`` (or ``gym.register_envs(envs)``); then
-``gym.make("TaskStack/Reach-v0")``, or ``gym.make("envs:TaskStack/Reach-v0")``
-which imports this package itself. Importing is cheap: PyBullet, Pinocchio
-models and URDFs are loaded only by ``make``.
+``gym.make("TaskStack/ReachGazeAvoid-v0")``, or
+``gym.make("envs:TaskStack/ReachGazeAvoid-v0")`` which imports this package
+itself (RL Zoo: ``--gym-packages envs``). Importing is cheap: PyBullet,
+Pinocchio models and URDFs are loaded only by ``make``.
+
+Keyword arguments of ``gym.make`` (all ids): ``robot`` ("panda", "ur5"),
+``mode`` ("strict", "soft"), ``reward_type`` ("dense", "sparse"),
+``action_mode`` ("references", "joint"), ``control`` ("torque", "position"),
+``render_mode``, and the rates ``physics_dt``, ``control_dt``, ``control_steps``.
 """
 
 import gymnasium as _gym
 
-#: Registered ids and their defaults: one loop, as in panda-gym.
+#: Registered ids and their settings, registered in one loop (as panda-gym does).
+#: 50 steps of 0.1 s: 5 s of simulated time per episode.
 ENV_IDS = {
-    "TaskStack/Reach-v0": {"entry_point": "envs.reach:ReachEnv", "max_episode_steps": 50},
+    "TaskStack/Reach-v0": {"scenario": "reach"},
+    "TaskStack/ReachGaze-v0": {"scenario": "reach_gaze"},
+    "TaskStack/ReachGazeAvoid-v0": {"scenario": "reach_gaze_avoid"},
+    "TaskStack/ReachGazeAvoidMoving-v0": {"scenario": "reach_gaze_avoid_moving"},
 }
+MAX_EPISODE_STEPS = 50
 
-for _env_id, _spec in ENV_IDS.items():
+for _env_id, _kwargs in ENV_IDS.items():
     if _env_id not in _gym.registry:
-        _gym.register(id=_env_id, **_spec)
+        _gym.register(id=_env_id, entry_point="envs.core:TaskStackEnv", kwargs=dict(_kwargs),
+                      max_episode_steps=MAX_EPISODE_STEPS)

@@ -10,18 +10,27 @@ the torque is computed from the current measured state::
 
 i.e. inverse dynamics of the commanded acceleration plus a joint PD on the
 integrated references, on the same URDF as PyBullet's model. The joint
-tracking error ``‖q_ref − q‖∞`` (rad) is logged.
+tracking error ``‖q_ref − q‖∞`` (rad) is logged. With ``control="position"``
+the references go to PyBullet's position motors instead (no feed-forward).
+
+:class:`JointTargetController` is the QP-free controller of the joint action
+mode: a critically damped joint PD towards a target, executed the same way.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
 
-from taskstack._validation import as_scalar
+from taskstack._validation import as_scalar, as_vector
+from taskstack.exceptions import InvalidParameterError
 from taskstack.solvers.backends import SolveStatus
+
+#: How references are executed: computed torque, or PyBullet's position motors.
+CONTROL_MODES = ("torque", "position")
 
 
 class ComputedTorque:
@@ -44,6 +53,42 @@ class ComputedTorque:
         model = self.robot.model
         a = qdd + self.kp * pin.difference(model, q, q_ref) + self.kd * (v_ref - v)
         return pin.rnea(model, self._data, q, v, a)
+
+
+class JointTargetOutput(NamedTuple):
+    """What :meth:`JointTargetController.step` returns: q̈ (rad/s²) and an always-optimal status."""
+
+    qdd: np.ndarray
+    status: SolveStatus
+
+
+class JointTargetController:
+    """QP-free joint controller: ``q̈ = k_p (q_target ⊖ q) − k_d v`` from the measured state.
+
+    The baseline of the joint action mode: no task terms, no constraints but
+    the target's own bounds (the caller keeps targets inside the limits).
+
+    Args:
+        robot: The taskstack robot.
+        target: Initial joint target (rad).
+        kp: Stiffness (1/s²), default 25 (5 rad/s bandwidth, as the reach task's gain).
+        kd: Damping (1/s), default ``2 √kp`` (critically damped).
+    """
+
+    def __init__(self, robot, target, kp: float = 25.0, kd: float | None = None):
+        self.robot = robot
+        self.kp = as_scalar("kp", kp, minimum=0.0)
+        self.kd = 2.0 * np.sqrt(self.kp) if kd is None else as_scalar("kd", kd, minimum=0.0)
+        self.set_target(target)
+
+    def set_target(self, target) -> None:
+        """Joint target (rad), shape (nq,)."""
+        self.target = as_vector("joint target", target, self.robot.nq).copy()
+
+    def step(self, q, v) -> JointTargetOutput:
+        """q̈ (rad/s²) at the measured (q, v)."""
+        err = pin.difference(self.robot.model, np.asarray(q, dtype=float), self.target)
+        return JointTargetOutput(self.kp * err - self.kd * np.asarray(v, dtype=float), SolveStatus.OPTIMAL)
 
 
 @dataclass
@@ -73,9 +118,15 @@ class TrackedExecution:
         world: The PyBullet world; its ``time_step`` must divide ``control_dt``.
         control_dt: Control period (s).
         tracker: A :class:`ComputedTorque`; default one with its default gains.
+        control: ``"torque"`` (computed torque, default) or ``"position"`` (PyBullet position motors
+            on the references).
     """
 
-    def __init__(self, controller, world, control_dt: float = 0.01, tracker: ComputedTorque | None = None):
+    def __init__(self, controller, world, control_dt: float = 0.01, tracker: ComputedTorque | None = None,
+                 control: str = "torque"):
+        if control not in CONTROL_MODES:
+            raise InvalidParameterError(f"unknown control {control!r}; valid: {', '.join(CONTROL_MODES)}")
+        self.control = control
         self.controller = controller
         self.world = world
         self.control_dt = as_scalar("control_dt", control_dt, minimum=0.0, strict=True)
@@ -101,12 +152,15 @@ class TrackedExecution:
         out = self.controller.step(q, v)
         v_next = self.v_ref + dt * out.qdd
         q_next = pin.integrate(model, self.q_ref, dt * v_next)
+        dq, dv = q_next - self.q_ref, v_next - self.v_ref  # the world's joints are 1-DoF: q is a vector space
         for i in range(self.substeps):
             s = (i + 1) / self.substeps
-            qm, vm = world.measured_state()
-            q_i = pin.interpolate(model, self.q_ref, q_next, s)
-            v_i = self.v_ref + s * (v_next - self.v_ref)
-            world.apply_torques(self.tracker.torque(qm, vm, q_i, v_i, out.qdd))
+            q_i, v_i = self.q_ref + s * dq, self.v_ref + s * dv
+            if self.control == "torque":
+                qm, vm = world.measured_state()
+                world.apply_torques(self.tracker.torque(qm, vm, q_i, v_i, out.qdd))
+            else:
+                world.apply_position_targets(q_i, v_i)
             world.step()
         self.q_ref, self.v_ref = q_next, v_next
         return out

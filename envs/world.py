@@ -130,6 +130,13 @@ class PyBulletWorld:
         self._p.setJointMotorControlArray(self.body, self.joint_indices, self._p.TORQUE_CONTROL,
                                           forces=tau.tolist(), physicsClientId=self.client)
 
+    def apply_position_targets(self, q, v=None) -> None:
+        """PyBullet position motors on the controlled joints: targets q (rad), v (rad/s), forces up to the effort limits."""
+        q, v = self.robot.check_configuration(q, v)
+        self._p.setJointMotorControlArray(self.body, self.joint_indices, self._p.POSITION_CONTROL,
+                                          targetPositions=q.tolist(), targetVelocities=v.tolist(),
+                                          forces=self.robot.effort_limit.tolist(), physicsClientId=self.client)
+
     def step(self, n: int = 1) -> None:
         """Advance the physics by ``n`` time steps."""
         for _ in range(int(n)):

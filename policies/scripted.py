@@ -101,3 +101,140 @@ class ViaPointRouter:
                 self._blocker = blocker
                 self.via = self._via_point(hand, goal, obstacles[blocker])
         return goal if self.mode == "direct" else self.via
+
+
+def segment_hits_box(a, b, centre, half_extents) -> bool:
+    """Whether the segment [a, b] meets the axis-aligned box ``centre ± half_extents`` (m; slab test)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    lo = np.asarray(centre, dtype=float) - half_extents
+    hi = np.asarray(centre, dtype=float) + half_extents
+    d = b - a
+    t0, t1 = 0.0, 1.0
+    for k in range(3):
+        if abs(d[k]) < 1e-12:
+            if a[k] < lo[k] or a[k] > hi[k]:
+                return False
+            continue
+        s0, s1 = (lo[k] - a[k]) / d[k], (hi[k] - a[k]) / d[k]
+        if s0 > s1:
+            s0, s1 = s1, s0
+        t0, t1 = max(t0, s0), min(t1, s1)
+        if t0 > t1:
+            return False
+    return True
+
+
+class ScriptedPolicy:
+    """The scripted high-level policy of the TaskStack environments (references action mode).
+
+    A state machine on the observation, the baseline an RL agent has to beat:
+
+    * ``direct``: the reach reference is the goal;
+    * ``climb``: entered when the straight segment from the hand to the goal
+      passes through the panel inflated by ``clearance``: the reference is a
+      via point ``clearance`` above the panel's top edge, in its plane, at the
+      hand's position along the panel's width;
+    * ``across``: once the hand is within ``tolerance`` of that height, the
+      reference is the point at the same height above the goal;
+    * back to ``direct`` as soon as the hand has passed the panel's far face by
+      ``clearance`` (or the straight segment is clear).
+
+    The gaze target is left on the inspection point (zero offset). The phase
+    is ``phase`` (default: the env's first, avoidance > reach > gaze) until
+    the hand is within ``settle_radius`` of the goal; then, where the env has
+    it, ``settle_phase`` (avoidance > gaze > reach): near the goal the arm may
+    rest against the panel at d_s, and the camera, last in the first
+    ordering, would be left off target.
+
+    Args:
+        env: A ``TaskStack/*`` environment (wrapped or not) in the references action mode.
+        clearance: Inflation (m) of the panel for the route: the hand's collision
+            capsule (~5 cm), d_s (5 cm) and a margin.
+        tolerance: Distance (m) to a via point's height at which the next leg starts.
+        phase: Phase to select; default the first of the env's phases.
+        settle_phase: Phase near the goal (ignored if the env has no such phase).
+        settle_radius: Hand–goal distance (m) below which ``settle_phase`` is selected.
+
+    Raises:
+        ValueError: an env in the joint action mode, or an unknown phase (the message lists them).
+    """
+
+    MODES = ("direct", "climb", "across")
+
+    def __init__(self, env, clearance: float = 0.13, tolerance: float = 0.04, phase: str | None = None,
+                 settle_phase: str = "avoid>gaze>reach", settle_radius: float = 0.03):
+        u = env.unwrapped
+        if u.action_mode != "references":
+            raise ValueError(f"the scripted policy drives the 'references' action mode, not {u.action_mode!r}")
+        self.low, self.high = u.low.copy(), u.high.copy()
+        self.layout = dict(u.observation_layout)
+        self.phases = tuple(u.phases)
+        self.action_dim = int(u.action_space.shape[0])
+        self.has_gaze = "inspect" in self.layout
+        self.has_panel = "panel_centre" in self.layout
+        self.phase = self.phases[0] if phase is None else phase
+        if self.phase not in self.phases:
+            raise ValueError(f"unknown phase {self.phase!r}; valid: {', '.join(self.phases)}")
+        self.settle_phase = settle_phase if settle_phase in self.phases else self.phase
+        self.settle_radius = float(settle_radius)
+        for name, value in (("clearance", clearance), ("tolerance", tolerance), ("settle_radius", settle_radius)):
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be finite and >= 0 (m), got {value!r}")
+        self.clearance = float(clearance)
+        self.tolerance = float(tolerance)
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to ``direct`` (call at every episode start)."""
+        self.mode = "direct"
+        self.switches = 0
+
+    def _set_mode(self, mode: str) -> None:
+        if mode != self.mode:
+            self.mode, self.switches = mode, self.switches + 1
+
+    def reference(self, obs: dict) -> np.ndarray:
+        """The reach reference (m, world) for this observation; updates :attr:`mode`."""
+        o = obs["observation"]
+        hand = o[self.layout["hand_position"]]
+        goal = np.asarray(obs["desired_goal"], dtype=float)
+        if not self.has_panel:
+            return goal
+        centre = o[self.layout["panel_centre"]]
+        half = o[self.layout["panel_half_extents"]]
+        thin = int(np.argmin(half[:2]))  # the panel's thin horizontal axis: the direction of travel
+        height = centre[2] + half[2] + self.clearance  # via height (m)
+        blocked = segment_hits_box(hand, goal, centre, half + self.clearance)
+        side = np.sign(goal[thin] - centre[thin])
+        passed = side * (hand[thin] - centre[thin]) > half[thin] + self.clearance
+        if self.mode == "direct" and blocked and not passed:
+            self._set_mode("climb")
+        if self.mode == "climb" and hand[2] > height - self.tolerance:
+            self._set_mode("across")
+        if self.mode != "direct" and (passed or not blocked):
+            self._set_mode("direct")
+        if self.mode == "direct":
+            return goal
+        via = hand.copy() if self.mode == "climb" else goal.copy()
+        if self.mode == "climb":
+            via[thin] = centre[thin]
+        via[2] = height
+        return via
+
+    def __call__(self, obs: dict) -> np.ndarray:
+        """The env action (float32, in [-1, 1]) for one observation."""
+        ref = self.reference(obs)
+        action = -np.ones(self.action_dim)
+        action[:3] = np.clip(2.0 * (ref - self.low) / (self.high - self.low) - 1.0, -1.0, 1.0)
+        if self.has_gaze:
+            action[3:6] = 0.0
+            near = np.linalg.norm(obs["observation"][self.layout["hand_position"]] - obs["desired_goal"])
+            phase = self.settle_phase if near < self.settle_radius else self.phase
+            action[6 + self.phases.index(phase)] = 1.0
+        return action.astype(np.float32)
+
+    def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
+        """Stable-Baselines3-style ``predict`` (single observation), so evaluation code treats it as a model."""
+        if episode_start is not None and np.any(episode_start):
+            self.reset()
+        return self(obs), state

@@ -104,9 +104,21 @@ def psd_sqrt(mat: np.ndarray) -> np.ndarray:
     return (u * np.sqrt(w)).T
 
 
+_EYE3 = np.eye(3)
+
+
+def is_rotation(rot: np.ndarray, atol: float = 1e-6) -> bool:
+    """True for a finite 3×3 orthonormal matrix with det +1 (to ``atol``); cheap enough for every step."""
+    if np.abs(rot.T.dot(rot) - _EYE3).max() > atol:
+        return False
+    c0, c1, c2 = rot[:, 0], rot[:, 1], rot[:, 2]
+    return (c0[0] * (c1[1] * c2[2] - c1[2] * c2[1]) - c0[1] * (c1[0] * c2[2] - c1[2] * c2[0])
+            + c0[2] * (c1[0] * c2[1] - c1[1] * c2[0])) > 0.0
+
+
 def as_rotation(name: str, value) -> np.ndarray:
     """Return a proper rotation matrix (orthonormal, det +1) given as 3x3 array."""
     rot = as_array(name, value, (3, 3))
-    if not np.allclose(rot.T @ rot, np.eye(3), atol=1e-6) or np.linalg.det(rot) < 0:
+    if not is_rotation(rot):
         raise InvalidParameterError(f"{name} must be a rotation matrix (orthonormal, det +1), got {_short(rot)}")
     return rot

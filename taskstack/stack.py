@@ -307,16 +307,32 @@ class TaskStack:
                     r_all[sl] *= sw
         return True
 
-    def solve(self, kin: Kinematics, mode: str | None = None) -> StackOutput:
-        """Solve at already-updated kinematics (lets a caller share one update between stacks)."""
+    def solve(self, kin: Kinematics, mode: str | None = None, *, term_cache: dict | None = None) -> StackOutput:
+        """Solve at already-updated kinematics (lets a caller share one update between stacks).
+
+        Args:
+            kin: Kinematics updated at the current state.
+            mode: ``"strict"`` or ``"soft"``; default the stack's mode.
+            term_cache: Optional dict shared by several stacks solved at the *same* state with the
+                *same* references (a blend between phases): each task's and inequality term's
+                output is computed once and reused (keyed by the term object's id).
+        """
         mode = self.mode if mode is None else self._check_mode(mode)
+        cache = {} if term_cache is None else term_cache
+
+        def computed(term_object):
+            out = cache.get(id(term_object))
+            if out is None:
+                out = cache[id(term_object)] = term_object.compute(kin)
+            return out
+
         terms: dict[str, LeastSquaresTerm] = {}
         ineqs: dict[str, LinearInequality] = {}
         terms_by_level = []
         for lvl in self.levels:
             lvl_terms = []
             for task in lvl.tasks:
-                term = task.compute(kin)
+                term = computed(task)
                 terms[task.name] = term
                 lvl_terms.append(term)
             terms_by_level.append(lvl_terms)
@@ -329,7 +345,7 @@ class TaskStack:
         for k, lvl in enumerate(self.levels):
             Gs, hs = [], []
             for term in lvl.inequalities:
-                rowset = term.compute(kin)
+                rowset = computed(term)
                 ineqs[term.name] = rowset
                 if math.isnan(_reduce(rowset.lower)) or math.isnan(_reduce(rowset.upper)):
                     nan_bounds[k] = True  # _one_sided would silently drop a NaN row
@@ -344,7 +360,7 @@ class TaskStack:
         box = None
         n_box = 0
         for term in self.hard:
-            rowset = term.compute(kin)
+            rowset = computed(term)
             ineqs[term.name] = rowset
             hard_rows.append(rowset)
             if term.is_box:

@@ -299,7 +299,8 @@ class SwitchingController:
         kin = self.robot.kinematics
         kin.update(q, v)
         events = self._check_transitions(kin)
-        out = self.phases[self.phase].solve(kin)
+        cache: dict = {}  # a blend solves two stacks at one state: each shared term is computed once
+        out = self.phases[self.phase].solve(kin, term_cache=cache)
         terms = dict(out.terms)
         qdd, status, alpha = out.qdd, out.status, 1.0
         if self._blend_from is not None:
@@ -308,7 +309,7 @@ class SwitchingController:
                 self._blend_from = None
                 alpha = 1.0
             else:
-                old = self.phases[self._blend_from].solve(kin)
+                old = self.phases[self._blend_from].solve(kin, term_cache=cache)
                 for name, term in old.terms.items():
                     terms.setdefault(name, term)
                 qdd = (1.0 - alpha) * old.qdd + alpha * out.qdd

@@ -114,3 +114,30 @@ def test_gaze_rejects_bad_input(panda, ur5):
         ts.GazeTask(ts.load_robot("xarm7"), [0.5, 0.0, 0.3])
     cam = ts.CameraMount("link_eef", pin.SE3.Identity())
     assert ts.GazeTask(ts.load_robot("xarm7"), [0.5, 0.0, 0.3], camera=cam).frame == "link_eef"
+
+
+def test_gaze_term_equals_a_direction_task_aimed_along_the_line_of_sight(robot, rng):
+    """The gaze term is the direction task (eq. 3.2 on [0, L u]) re-aimed each step at u = line of sight, with the
+    direction's angular velocity ω = u × u̇ from the camera's and the target's motion (independent recomputation)."""
+    q0 = START[robot.name]
+    for _ in range(5):
+        q = q0 + rng.uniform(-0.3, 0.3, robot.nq)
+        v = rng.uniform(-1.0, 1.0, robot.nv)
+        kin = robot.update(q, v)
+        target_velocity = rng.uniform(-0.2, 0.2, 3)
+        gaze = ts.GazeTask(robot, GAZE_POINT[robot.name], kp=7.0, kd=3.0)
+        gaze.set_gaze_target(GAZE_POINT[robot.name], target_velocity)
+        term = gaze.compute(kin)
+        origin, _, origin_velocity = gaze.camera_pose(kin)
+        delta = GAZE_POINT[robot.name] - origin
+        dist = np.linalg.norm(delta)
+        u = delta / dist
+        rel = target_velocity - origin_velocity
+        u_dot = (rel - u * u.dot(rel)) / dist
+        reference = ts.DirectionTask(robot, gaze.camera.frame, u, axis=gaze.axis, length=gaze.length, kp=7.0, kd=3.0)
+        reference.set_target(u, angular_velocity=np.cross(u, u_dot))
+        expected = reference.compute(kin)
+        np.testing.assert_allclose(term.A, expected.A, atol=1e-12)
+        np.testing.assert_allclose(term.b, expected.b, atol=1e-10)
+        np.testing.assert_allclose(term.error, expected.error, atol=1e-12)
+        np.testing.assert_allclose(term.error_rate, expected.error_rate, atol=1e-12)

@@ -20,6 +20,7 @@ import pinocchio as pin
 from .._validation import as_vector
 from ..exceptions import InvalidParameterError
 from .shapes import Shape, as_placement
+from taskstack._fastmath import cross
 
 _counter = itertools.count()
 
@@ -138,14 +139,14 @@ class Obstacle:
     def point_velocity(self, points) -> np.ndarray:
         """``ȯ + ω × (w − o)`` of points ``w`` (N, 3) fixed on the obstacle (m/s)."""
         rel = np.atleast_2d(points) - self.position
-        return self.linear_velocity + np.cross(self.angular_velocity, rel)
+        return self.linear_velocity + cross(self.angular_velocity, rel)
 
     def point_acceleration(self, points) -> np.ndarray:
         """``ö + ω̇ × (w − o) + ω × (ω × (w − o))`` of points fixed on the obstacle (m/s²)."""
         rel = np.atleast_2d(points) - self.position
         w = self.angular_velocity
-        return (self.linear_acceleration + np.cross(self.angular_acceleration, rel)
-                + np.cross(w, np.cross(w, rel)))
+        return (self.linear_acceleration + cross(self.angular_acceleration, rel)
+                + cross(w, cross(w, rel)))
 
     def step(self, dt: float) -> None:
         """Advance the pose by ``dt`` (s) with the current velocity (constant-velocity motion, for simulations)."""

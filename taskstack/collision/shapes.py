@@ -36,7 +36,7 @@ from typing import Mapping, Sequence
 import numpy as np
 import pinocchio as pin
 
-from .._validation import as_array
+from .._validation import as_array, is_rotation
 from ..exceptions import AssetNotFoundError, InvalidParameterError, UnknownFrameError
 
 SHAPE_KINDS = ("sphere", "capsule", "box", "cylinder")
@@ -84,7 +84,7 @@ def as_placement(name: str, value) -> pin.SE3:
             )
     pos = as_array(f"{name} position", pos, (3,))
     rot = as_array(f"{name} rotation", rot, (3, 3))
-    if not np.allclose(rot.T @ rot, np.eye(3), atol=1e-6) or np.linalg.det(rot) < 0:
+    if not is_rotation(rot):
         raise InvalidParameterError(f"{name} rotation must be orthonormal with det +1, got {rot.tolist()}")
     return pin.SE3(rot, pos)
 

@@ -29,6 +29,7 @@ from ..exceptions import InvalidParameterError, UnknownRobotError
 from ..kinematics import Kinematics
 from .base import LeastSquaresTerm
 from .reach import DirectionTask
+from .._fastmath import cross
 
 
 class CameraMount(NamedTuple):
@@ -110,7 +111,7 @@ class GazeTask(DirectionTask):
         offset = rot.dot(self._camera_origin_in_f)
         origin = fs.position + offset
         omega_w = rot.dot(fs.velocity[3:])
-        origin_velocity = rot.dot(fs.velocity[:3]) + np.cross(omega_w, offset)
+        origin_velocity = rot.dot(fs.velocity[:3]) + cross(omega_w, offset)
         return origin, rot.dot(self.axis), origin_velocity
 
     def line_of_sight(self, kin: Kinematics) -> tuple[np.ndarray, float]:
@@ -137,5 +138,17 @@ class GazeTask(DirectionTask):
             raise InvalidParameterError(f"gaze target {self._target} coincides with the camera origin {origin}")
         u = delta / dist
         u_dot = (self._target_velocity - origin_velocity - u * u.dot(self._target_velocity - origin_velocity)) / dist
-        super().set_target(u, angular_velocity=np.cross(u, u_dot))
+        # What set_target(u, angular_velocity=u × u̇) computes for the relative points [0, L u], written
+        # directly (this runs every step): with ω = u × u̇ and u·u̇ = 0, ω × u = u̇ and
+        # ω × (ω × u) = −‖u̇‖² u, so ḋ = [0, L u̇] and d̈ = [0, −L ‖u̇‖² u].
+        L = self.length
+        self.direction = u
+        ref_pos = np.zeros((2, 3))
+        ref_vel = np.zeros((2, 3))
+        ref_acc = np.zeros((2, 3))
+        ref_pos[1] = L * u
+        ref_vel[1] = L * u_dot
+        ref_acc[1] = (-L * u_dot.dot(u_dot)) * u
+        self._ref_pos, self._ref_vel, self._ref_acc = ref_pos, ref_vel, ref_acc
+        self._ref_acc_flat = ref_acc.ravel()
         return super().compute(kin)

@@ -22,6 +22,7 @@ from .._validation import as_psd_matrix, as_scalar, as_vector, psd_sqrt
 from ..kinematics import Kinematics
 from .base import LeastSquaresTerm, Task, identity_weight
 from .reach import _as_se3
+from .._fastmath import cross
 
 
 def spatial_twist(origin, origin_velocity, angular_velocity) -> np.ndarray:
@@ -29,7 +30,7 @@ def spatial_twist(origin, origin_velocity, angular_velocity) -> np.ndarray:
     o = as_vector("origin", origin, 3)
     od = as_vector("origin_velocity", origin_velocity, 3)
     w = as_vector("angular_velocity", angular_velocity, 3)
-    return np.concatenate([od - np.cross(w, o), w])
+    return np.concatenate([od - cross(w, o), w])
 
 
 def spatial_acceleration(origin, origin_velocity, angular_velocity, origin_acceleration, angular_acceleration) -> np.ndarray:
@@ -39,7 +40,7 @@ def spatial_acceleration(origin, origin_velocity, angular_velocity, origin_accel
     w = as_vector("angular_velocity", angular_velocity, 3)
     odd = as_vector("origin_acceleration", origin_acceleration, 3)
     wd = as_vector("angular_acceleration", angular_acceleration, 3)
-    return np.concatenate([odd - np.cross(wd, o) - np.cross(w, od), wd])
+    return np.concatenate([odd - cross(wd, o) - cross(w, od), wd])
 
 
 class SE3Task(Task):
@@ -89,12 +90,12 @@ class SE3Task(Task):
         B, D = st.placement, self.target
         v_B, v_D = st.velocity, self.target_twist
         err_body = pin.log6(B.actInv(D)).vector
-        cross = pin.Motion(v_B).cross(pin.Motion(v_D)).vector
+        motion_cross = pin.Motion(v_B).cross(pin.Motion(v_D)).vector
         desired = (
             self.kp * B.toActionMatrix().dot(err_body)
             + self.kd * (v_D - v_B)
             + self.target_acceleration
-            - cross
+            - motion_cross
         )
         b = desired - st.drift
         # Interpretable errors: origin offset and rotation vector, and their rates.
@@ -102,6 +103,6 @@ class SE3Task(Task):
         w_B, w_D = v_B[3:], v_D[3:]
         error = np.concatenate([o_B - o_D, pin.log3(D.rotation.T @ B.rotation)])
         error_rate = np.concatenate(
-            [(v_B[:3] + np.cross(w_B, o_B)) - (v_D[:3] + np.cross(w_D, o_D)), w_B - w_D]
+            [(v_B[:3] + cross(w_B, o_B)) - (v_D[:3] + cross(w_D, o_D)), w_B - w_D]
         )
         return LeastSquaresTerm(st.jacobian, b, self.W, self.sqrt_W, error, error_rate)

@@ -44,6 +44,7 @@ from .._validation import as_array, as_psd_matrix, as_rotation, psd_sqrt
 from ..exceptions import InvalidParameterError, TaskPointSingularityError
 from ..kinematics import Kinematics
 from .base import LeastSquaresTerm, Task, identity_weight
+from .._fastmath import cross
 
 # Row-major cross-product matrix as a linear map of s: [s]× = (s @ _SKEW_T).reshape(3, 3).
 _SKEW_T = np.zeros((3, 9))
@@ -340,8 +341,8 @@ def rigid_point_references(
     dw = zero if angular_acceleration is None else np.asarray(angular_acceleration, dtype=float)
     u = np.asarray(offsets, dtype=float) @ np.asarray(rotation, dtype=float).T
     d = u.copy()
-    dd = np.cross(w, u)
-    ddd = np.cross(dw, u) + np.cross(w, dd)
+    dd = cross(w, u)
+    ddd = cross(dw, u) + cross(w, dd)
     if origin is not None:
         d += origin
         if linear_velocity is not None:

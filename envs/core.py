@@ -1,0 +1,451 @@
+"""The TaskStack environments: a high-level policy picks references and switches, the QP reaches.
+
+One class, :class:`TaskStackEnv`, serves every registered id; its
+``scenario`` (:mod:`envs.scenes`) says which terms the stack has:
+
+===============================  ==========================================================
+``TaskStack/Reach-v0``           reach > posture
+``TaskStack/ReachGaze-v0``       reach, gaze (two orderings), posture
+``TaskStack/ReachGazeAvoid-v0``  avoidance of a static panel, reach, gaze (three orderings)
+``TaskStack/ReachGazeAvoidMoving-v0``  the same with the panel sliding along its width
+===============================  ==========================================================
+
+**Stepping.** One env step is one high-level decision. Inside it,
+``control_steps`` control steps of the taskstack controller run from the
+*measured* PyBullet state, each with ``control_dt / physics_dt`` physics
+substeps (:mod:`envs.tracking`). Defaults: physics, joint PD and inverse
+dynamics at 200 Hz (5 ms), the QP at 20 Hz (50 ms), 2 control steps per env
+step, so ``env.unwrapped.dt`` = 0.1 s of simulated time per step. The QP rate
+is the throughput knob: ``control_dt=0.02, control_steps=5`` runs it at 50 Hz
+for about 2× the wall time per env step (``scripts/bench_env.py`` measures both). With ``control="torque"`` (default) the torque is
+computed torque from the QP's q̈ plus a joint PD on the integrated
+references; ``control="position"`` hands the references to PyBullet's
+position motors instead.
+
+**Action** (``action_mode="references"``, the default): a flat
+``Box(-1, 1)`` of
+
+* 3 — the reach reference, scaled into the workspace box (m, world);
+* 3 — gaze scenarios: the gaze target's offset from the inspection point,
+  ``±GAZE_OFFSET`` (m) per axis;
+* P — gaze scenarios: one switch score per phase; the phase with the highest
+  score is active (a change of phase is blended over ``blend_time`` s).
+  Phases are priority orderings (hard joint bounds in all of them)::
+
+      ReachGaze:   "reach>gaze", "gaze>reach"
+      Avoid:       "avoid>reach>gaze", "avoid>gaze>reach", "gaze>avoid>reach"
+
+``action_mode="joint"`` bypasses the QP: the action is a bounded joint
+position target change, ``Δq = JOINT_STEP · a`` (rad) per env step, tracked by
+the same computed-torque loop (the RL baseline without the task stack).
+Out-of-range actions are clipped; NaN/inf or a wrong shape raise ``ValueError``.
+
+**Observation**: ``Dict(observation, achieved_goal, desired_goal)``. The
+``observation`` vector is hand position (m) and velocity (m/s), q (rad),
+v (rad/s); then, in gaze scenarios, the inspection point (m), the camera's
+optical axis (unit, world) and the gaze angle error (rad); in avoid
+scenarios the panel's centre (m), velocity (m/s) and half extents along the world axes (m) and
+the smallest robot–obstacle distance (m, capped at 1); and the active phase
+one-hot when there are several (``env.unwrapped.observation_layout`` maps
+names to slices). ``achieved_goal`` is the hand position and
+``desired_goal`` the goal (m).
+
+**Reward** (:meth:`TaskStackEnv.compute_reward`, vectorized, HER-ready):
+dense ``−‖achieved − desired‖ (m) − GAZE_WEIGHT·gaze error (rad)`` or sparse
+``−1`` until success, minus ``COLLISION_PENALTY`` in a step with a collision.
+Gaze error and collision come from ``info``, so relabelled goals get
+consistent rewards.
+
+**Episodes** terminate on success (hand within ``distance_threshold`` of the
+goal and, with gaze, the gaze error below ``gaze_threshold_deg``) or on a
+collision (robot–obstacle distance ≤ 0), and truncate at the registered
+``max_episode_steps`` (50 steps = 5 s).
+
+**Info**: ``reach_error_m``, ``gaze_error_deg``, ``min_distance_m``,
+``collision``, ``qp_status`` (per level, the worst status of the step),
+``phase``, ``tracking_error_rad``, ``is_success``.
+
+Obstacles are collision-free marker bodies in PyBullet: the QP keeps the arm
+away from them, and a collision is measured (fcl distance ≤ 0), not simulated.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pinocchio as pin
+from gymnasium import spaces
+
+import taskstack as ts
+from taskstack.collision import CollisionDistance, Obstacle
+
+from .scenes import PANEL_SIZE, ROBOT_SETUPS, SCENARIOS, SceneSample, sample_scene
+from .tracking import CONTROL_MODES, JointTargetController, TrackedExecution
+from .world import PyBulletWorld
+
+ACTION_MODES = ("references", "joint")
+REWARD_TYPES = ("dense", "sparse")
+STACK_MODES = ("strict", "soft")
+#: Gaze-target offset range (m per axis) of the references action.
+GAZE_OFFSET = 0.10
+#: Largest joint-target change (rad) per env step of the joint action.
+JOINT_STEP = 0.15
+#: Dense-reward weight of the gaze error (per rad) and penalty of a step with a collision.
+GAZE_WEIGHT = 0.1
+COLLISION_PENALTY = 1.0
+#: Weight of the posture task inside the last level (relative to that level's task).
+POSTURE_WEIGHT = 1e-6
+#: Smallest robot–obstacle distance (m) at the start configuration (scenes closer are redrawn).
+START_CLEARANCE = 0.08
+#: Safety and influence distances (m) of the avoidance term (DESIGN.md 2.6).
+SAFETY_DISTANCE = 0.05
+INFLUENCE_DISTANCE = 0.15
+
+PHASES = {
+    "reach": ("reach",),
+    "reach_gaze": ("reach>gaze", "gaze>reach"),
+    "avoid": ("avoid>reach>gaze", "avoid>gaze>reach", "gaze>avoid>reach"),
+}
+
+
+def _check_choice(name: str, value, choices) -> None:
+    if value not in choices:
+        raise ValueError(f"unknown {name} {value!r}; valid: {', '.join(map(repr, choices))}")
+
+
+class TaskStackEnv(gym.Env):
+    """Goal-conditioned PyBullet environment with the taskstack QP as low-level controller.
+
+    Args:
+        scenario: One of :data:`envs.scenes.SCENARIOS` (set by the registered id).
+        robot: ``"panda"`` (default) or ``"ur5"``.
+        mode: Stack mode, ``"strict"`` (default, eq. 1.9) or ``"soft"`` (eq. 1.10).
+        reward_type: ``"dense"`` (default) or ``"sparse"``.
+        action_mode: ``"references"`` (default) or ``"joint"``.
+        control: ``"torque"`` (default, computed torque) or ``"position"`` (PyBullet position motors).
+        render_mode: ``None``, ``"rgb_array"`` (headless TinyRenderer) or ``"human"`` (GUI).
+        physics_dt: PyBullet time step (s), default 0.005 (the joint PD and inverse dynamics run at this rate).
+        control_dt: QP control period (s), a multiple of ``physics_dt``; default 0.05.
+        control_steps: Control steps per env step, default 2 (``dt`` = 0.1 s).
+        distance_threshold: Success radius of the hand (m), default 0.02.
+        gaze_threshold_deg: Success bound of the gaze error (deg), default 5.
+        blend_time: Blend time (s) of a phase switch, default 0.1.
+        render_size: (width, height) of ``rgb_array`` frames, default (320, 240).
+        solver: QP back-end of the stacks (:func:`taskstack.make_backend` names), default ``"daqp"``
+            (exact active set; on these 7-variable QPs with active bounds it is several times faster
+            than proxqp's warm-started solve).
+
+    Raises:
+        ValueError: an unknown choice (the message lists the valid ones) or bad rates.
+        taskstack.UnknownRobotError: a robot without an environment setup.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
+
+    def __init__(self, scenario: str = "reach", robot: str = "panda", mode: str = "strict",
+                 reward_type: str = "dense", action_mode: str = "references", control: str = "torque",
+                 render_mode: str | None = None, physics_dt: float = 0.005, control_dt: float = 0.05,
+                 control_steps: int = 2, distance_threshold: float = 0.02, gaze_threshold_deg: float = 5.0,
+                 blend_time: float = 0.1, render_size: tuple[int, int] = (320, 240), solver: str = "daqp"):
+        _check_choice("scenario", scenario, SCENARIOS)
+        if robot not in ROBOT_SETUPS:
+            raise ts.UnknownRobotError(robot, ROBOT_SETUPS, hint="robots with an environment setup")
+        _check_choice("mode", mode, STACK_MODES)
+        _check_choice("reward_type", reward_type, REWARD_TYPES)
+        _check_choice("action_mode", action_mode, ACTION_MODES)
+        _check_choice("control", control, CONTROL_MODES)
+        _check_choice("render_mode", render_mode, (None, *self.metadata["render_modes"]))
+        for name, value in (("physics_dt", physics_dt), ("control_dt", control_dt),
+                            ("distance_threshold", distance_threshold), ("gaze_threshold_deg", gaze_threshold_deg)):
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+        if int(control_steps) != control_steps or control_steps < 1:
+            raise ValueError(f"control_steps must be a positive integer, got {control_steps!r}")
+        if not (np.isfinite(blend_time) and blend_time >= 0):
+            raise ValueError(f"blend_time must be finite and >= 0 (s), got {blend_time!r}")
+        self.solver = solver
+        self.scenario = SCENARIOS[scenario]
+        self.setup = ROBOT_SETUPS[robot]
+        self.robot_name = robot
+        self.mode = mode
+        self.reward_type = reward_type
+        self.action_mode = action_mode
+        self.render_mode = render_mode
+        self.render_size = (int(render_size[0]), int(render_size[1]))
+        self.distance_threshold = float(distance_threshold)
+        self.gaze_threshold_deg = float(gaze_threshold_deg)
+        self.control_dt = float(control_dt)
+        self.control_steps = int(control_steps)
+        #: Simulated time of one env step (s).
+        self.dt = self.control_dt * self.control_steps
+        self.low = np.asarray(self.setup.low, dtype=float)
+        self.high = np.asarray(self.setup.high, dtype=float)
+        self.q0 = np.asarray(self.setup.q0, dtype=float)
+
+        self.robot = ts.load_robot(robot)
+        self._hand_id = self.robot.frame_id(self.setup.hand)
+        self.start = self.robot.update(self.q0).frame(self._hand_id).position.copy()
+        self._build_controller(blend_time)
+        self.world = PyBulletWorld(self.robot, render_mode=render_mode, time_step=physics_dt)
+        self.execution = TrackedExecution(self._controller, self.world, self.control_dt, control=control)
+        self._build_spaces()
+        self.scene: SceneSample = SceneSample(self.start.copy(), self.start.copy())
+        self._time = 0.0
+        self._last_status: dict[str, str] = {}
+        self._collision = False
+
+    # ----------------------------------------------------------------- set-up
+    def _build_controller(self, blend_time: float) -> None:
+        robot, sc = self.robot, self.scenario
+        self.reach = ts.PositionTask(robot, self.setup.hand, self.start, kp=25.0, name="reach")
+        self.posture = ts.PostureTask(robot, self.q0, kp=1.0, name="posture")
+        self.gaze = ts.GazeTask(robot, self.start + [0.1, 0.0, -0.3], kp=25.0, name="gaze") if sc.gaze else None
+        self.panel = None
+        self.avoid = None
+        self.meter = None
+        if sc.avoid:
+            self.panel = Obstacle.box(PANEL_SIZE, pin.SE3(np.eye(3), self.start + [0.0, 0.0, 1.0]), name="panel")
+            self.avoid = CollisionDistance(robot, [self.panel], self_collision=False, safety_distance=SAFETY_DISTANCE,
+                                           influence_distance=INFLUENCE_DISTANCE, name="avoid")
+            # Robot–obstacle distances for info and the collision flag (the avoidance term's own pairs).
+            self.meter = self.avoid
+        key = "avoid" if sc.avoid else ("reach_gaze" if sc.gaze else "reach")
+        self.phases = PHASES[key]
+        terms = {"reach": self.reach, "gaze": self.gaze, "avoid": self.avoid}
+        hard = [ts.JointBounds(robot, self.control_dt)]
+        stacks = {}
+        for phase in self.phases:
+            # The posture task regularizes the last level (weight POSTURE_WEIGHT) instead of taking a
+            # level of its own: one QP fewer per control step, and it still only uses what is left.
+            names = phase.split(">")
+            levels = [ts.Level(inequalities=[terms[n]], name=n) if n == "avoid" else ts.Level([terms[n]], name=n)
+                      for n in names[:-1]]
+            last = names[-1]
+            levels.append(ts.Level([terms[last], self.posture], weights=[1.0, POSTURE_WEIGHT], name=last)
+                          if last != "avoid" else ts.Level([self.posture], inequalities=[terms[last]], name=last))
+            weights = [10.0 ** -k for k in range(len(levels))]
+            stacks[phase] = ts.TaskStack(robot, levels, hard=hard, mode=self.mode, level_weights=weights,
+                                         solver=self.solver)
+        self.stacks = stacks
+        if self.action_mode == "joint":
+            # Targets stay 0.05 rad inside the URDF limits: the PD's overshoot must not reach them.
+            self._joint_lower = robot.lower_position_limit + 0.05
+            self._joint_upper = robot.upper_position_limit - 0.05
+            self._controller = JointTargetController(robot, self.q0)
+            self.switching = None
+        else:
+            transitions = [ts.Transition("*", p, ts.Command(p), blend=blend_time) for p in self.phases]
+            self.switching = ts.SwitchingController(robot, stacks, transitions, initial=self.phases[0],
+                                                    dt=self.control_dt)
+            self._controller = self.switching
+
+    def _build_spaces(self) -> None:
+        nq, nv, sc = self.robot.nq, self.robot.nv, self.scenario
+        fields = [("hand_position", 3), ("hand_velocity", 3), ("q", nq), ("v", nv)]
+        if sc.gaze:
+            fields += [("inspect", 3), ("camera_axis", 3), ("gaze_error", 1)]
+        if sc.avoid:
+            fields += [("panel_centre", 3), ("panel_velocity", 3), ("panel_half_extents", 3), ("min_distance", 1)]
+        if len(self.phases) > 1:
+            fields.append(("phase", len(self.phases)))
+        #: Where each quantity sits in the ``observation`` vector (name → slice); units in the module docstring.
+        self.observation_layout: dict[str, slice] = {}
+        start = 0
+        for name, size in fields:
+            self.observation_layout[name] = slice(start, start + size)
+            start += size
+        obs_dim = start
+        self.observation_space = spaces.Dict({
+            "observation": spaces.Box(-np.inf, np.inf, (obs_dim,), np.float64),
+            "achieved_goal": spaces.Box(-np.inf, np.inf, (3,), np.float64),
+            "desired_goal": spaces.Box(-np.inf, np.inf, (3,), np.float64),
+        })
+        if self.action_mode == "joint":
+            n_act = nv
+        else:
+            n_act = 3 + ((3 + len(self.phases)) if sc.gaze else 0)
+        self.action_space = spaces.Box(-1.0, 1.0, (n_act,), np.float32)
+
+    @property
+    def phase(self) -> str:
+        """Active phase (priority ordering); ``"joint"`` in the joint action mode."""
+        return self.switching.phase if self.switching is not None else "joint"
+
+    # ------------------------------------------------------------------ scene
+    def _move_obstacles(self, t: float) -> None:
+        if self.panel is None:
+            return
+        centre, velocity = self.scene.panel_state(t)
+        self.panel.set_pose(pin.SE3(self.scene.panel_rotation, centre))
+        self.panel.set_velocity(velocity)
+
+    def obstacle_regions(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Obstacles as (centre (m), rotation, half extents (m)) boxes in the world, for scripted policies."""
+        if self.panel is None:
+            return []
+        return [(self.panel.position.copy(), self.panel.pose.rotation.copy(), 0.5 * PANEL_SIZE)]
+
+    # ------------------------------------------------------------ observation
+    def _measure(self):
+        q, v = self.world.measured_state()
+        kin = self.robot.update(q, v)
+        fs = kin.frame(self._hand_id)
+        return q, v, kin, fs.position.copy(), fs.rotation.dot(fs.velocity[:3])
+
+    def _observe(self) -> tuple[dict, dict]:
+        q, v, kin, hand, hand_vel = self._measure()
+        parts = [hand, hand_vel, q, v]
+        gaze_err = 0.0
+        if self.gaze is not None:
+            saved = self.gaze.target
+            self.gaze.set_gaze_target(self.scene.inspect)  # the error is measured against the real point
+            gaze_err = self.gaze.gaze_angle(kin)
+            _, axis, _ = self.gaze.camera_pose(kin)
+            self.gaze.set_gaze_target(saved)
+            parts += [self.scene.inspect, axis, [gaze_err]]
+        min_d = np.inf
+        if self.panel is not None:
+            min_d = float(self.meter.distance(kin))
+            parts += [self.panel.position, self.panel.linear_velocity, self._panel_half_extents, [min(min_d, 1.0)]]
+            self._collision = self._collision or min_d <= 0.0
+        if len(self.phases) > 1:
+            parts.append(np.asarray([p == self.phase for p in self.phases], dtype=float))
+        obs = {"observation": np.concatenate(parts).astype(np.float64), "achieved_goal": hand,
+               "desired_goal": self.scene.goal.copy()}
+        reach_err = float(np.linalg.norm(hand - self.scene.goal))
+        gaze_deg = float(np.degrees(gaze_err))
+        success = reach_err < self.distance_threshold and gaze_deg < self.gaze_threshold_deg and not self._collision
+        info = {"reach_error_m": reach_err, "gaze_error_deg": gaze_deg,
+                "min_distance_m": min(min_d, 1e3), "collision": bool(self._collision),
+                "qp_status": dict(self._last_status), "phase": self.phase,
+                "tracking_error_rad": self.execution.tracking_error(q), "is_success": bool(success)}
+        return obs, info
+
+    # ----------------------------------------------------------------- reward
+    def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
+        """Reward of (batches of) goals, consistent with :meth:`step` (module docstring).
+
+        Args:
+            achieved_goal, desired_goal: (..., 3) hand positions and goals (m).
+            info: One info dict, or an array/list of them (one per goal, as SB3's HER passes).
+        """
+        achieved, desired = np.asarray(achieved_goal, dtype=float), np.asarray(desired_goal, dtype=float)
+        d = np.linalg.norm(achieved - desired, axis=-1)
+        gaze_deg = self._info_values(info, "gaze_error_deg", d.shape)
+        collision = self._info_values(info, "collision", d.shape)
+        if self.reward_type == "sparse":
+            success = (d < self.distance_threshold) & (gaze_deg < self.gaze_threshold_deg) & (collision == 0)
+            reward = -(~success).astype(float)
+        else:
+            reward = -d - GAZE_WEIGHT * np.radians(gaze_deg)
+        reward = reward - COLLISION_PENALTY * collision
+        return float(reward) if reward.ndim == 0 else reward
+
+    @staticmethod
+    def _info_values(info, key: str, shape) -> np.ndarray:
+        if info is None:
+            return np.zeros(shape)
+        if isinstance(info, dict):
+            return np.full(shape, float(info.get(key, 0.0)))
+        values = np.array([float(i.get(key, 0.0)) for i in np.ravel(np.asarray(info, dtype=object))])
+        return values.reshape(shape)
+
+    # --------------------------------------------------------------------- API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start an episode: a new scene from the env's generator, the robot at rest at ``q0``."""
+        super().reset(seed=seed)
+        self.scene = self._sample_clear_scene()
+        self._time = 0.0
+        self._collision = False
+        self._last_status = {}
+        self._move_obstacles(0.0)
+        if self.panel is not None:
+            # Half extents along the world axes (the panels are axis-aligned: |R| h is exact).
+            self._panel_half_extents = np.abs(self.scene.panel_rotation).dot(0.5 * PANEL_SIZE)
+            self.world.sync_obstacles([self.panel])
+        self.execution.reset(self.q0)
+        for stack in self.stacks.values():
+            stack.reset_solvers()  # warm starts would carry the last episode into this one
+        if self.switching is not None:
+            self.switching.reset()
+        else:
+            self._controller.set_target(self.q0)
+        self.reach.set_target(self.start)
+        if self.gaze is not None:
+            self.gaze.set_gaze_target(self.scene.inspect)
+        return self._observe()
+
+    def _sample_clear_scene(self) -> SceneSample:
+        """A scene whose obstacles keep ``START_CLEARANCE`` from the robot at ``q0`` (redrawn until they do)."""
+        for _ in range(100):
+            scene = sample_scene(self.scenario, self.setup, self.start, self.np_random)
+            if self.panel is None:
+                return scene
+            self.scene = scene
+            self._move_obstacles(0.0)
+            if self.meter.distance(self.robot.update(self.q0)) >= START_CLEARANCE:
+                return scene
+        raise RuntimeError(f"no {self.scenario.name} scene with {START_CLEARANCE} m start clearance in 100 draws "
+                           f"for robot {self.robot_name!r}: its setup does not fit the scene geometry")
+
+    def _apply_action(self, action: np.ndarray) -> None:
+        if self.action_mode == "joint":
+            lo, hi = self._joint_lower, self._joint_upper
+            target = np.clip(self._controller.target + JOINT_STEP * action, lo, hi)
+            self._controller.set_target(target)
+            return
+        self.reach.set_target(self.low + 0.5 * (action[:3] + 1.0) * (self.high - self.low))
+        if self.gaze is not None:
+            self.gaze.set_gaze_target(self.scene.inspect + GAZE_OFFSET * action[3:6])
+            scores = action[6:]
+            best = self.phases[int(np.argmax(scores))]
+            if best != self.switching.phase:
+                self.switching.command(best)
+
+    def step(self, action):
+        """One high-level decision: set references/switches, run ``control_steps`` control steps."""
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != self.action_space.shape:
+            raise ValueError(f"action must have shape {self.action_space.shape}, got {action.shape}")
+        if not np.all(np.isfinite(action)):
+            raise ValueError(f"action must be finite, got {action}")
+        self._apply_action(np.clip(action, -1.0, 1.0))
+        worst: dict[str, str] = {}
+        for _ in range(self.control_steps):
+            self._move_obstacles(self._time)
+            q, v = self.world.measured_state()
+            out = self.execution.control_step(q, v)
+            for level, status in self._level_statuses(out):
+                if worst.get(level, "optimal") == "optimal":
+                    worst[level] = status
+            self._time += self.control_dt
+            if self.meter is not None and not self._collision:
+                self._collision = self.meter.distance(self.robot.kinematics) <= 0.0
+        self._move_obstacles(self._time)
+        if self.panel is not None:
+            self.world.sync_obstacles([self.panel])
+        self._last_status = worst
+        obs, info = self._observe()
+        reward = self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
+        terminated = bool(info["is_success"] or info["collision"])
+        return obs, float(reward), terminated, False, info
+
+    @staticmethod
+    def _level_statuses(out):
+        stack = getattr(out, "stack", None)
+        if stack is None:
+            return [("joint", str(out.status))]
+        return [(lvl.name, str(lvl.status)) for lvl in stack.levels]
+
+    def render(self):
+        """An RGB frame (``rgb_array``, headless TinyRenderer); ``human`` mode draws itself."""
+        if self.render_mode == "rgb_array":
+            width, height = self.render_size
+            return self.world.render(width=width, height=height, target=tuple(self.start * [0.6, 1.0, 0.8]),
+                                     distance=1.5, yaw=60.0, pitch=-25.0)
+        return None
+
+    def close(self):
+        """Disconnect PyBullet; safe to call twice."""
+        if hasattr(self, "world"):
+            self.world.close()
