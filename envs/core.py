@@ -47,7 +47,7 @@ optical axis (unit, world) and the gaze angle error (rad); in avoid
 scenarios the panel's centre (m), velocity (m/s) and half extents along the world axes (m) and
 the smallest robot–obstacle distance (m, capped at 1); and the active phase
 one-hot when there are several (``env.unwrapped.observation_layout`` maps
-names to slices). ``achieved_goal`` is the hand position and
+names to slices); entries are clipped to ±10. ``achieved_goal`` is the hand position and
 ``desired_goal`` the goal (m).
 
 **Reward** (:meth:`TaskStackEnv.compute_reward`, vectorized, HER-ready):
@@ -79,11 +79,13 @@ from gymnasium import spaces
 import taskstack as ts
 from taskstack.collision import CollisionDistance, Obstacle
 
-from .scenes import PANEL_SIZE, ROBOT_SETUPS, SCENARIOS, SceneSample, sample_scene
+from .scenes import ROBOT_SETUPS, SCENARIOS, SceneSample, panel_size, sample_scene
 from .tracking import CONTROL_MODES, JointTargetController, TrackedExecution
 from .world import PyBulletWorld
 
 ACTION_MODES = ("references", "joint")
+#: Observation entries are clipped to ±OBSERVATION_BOUND (m, m/s, rad, rad/s; reached only by a blown-up simulation).
+OBSERVATION_BOUND = 10.0
 REWARD_TYPES = ("dense", "sparse")
 STACK_MODES = ("strict", "soft")
 #: Gaze-target offset range (m per axis) of the references action.
@@ -118,7 +120,7 @@ class TaskStackEnv(gym.Env):
 
     Args:
         scenario: One of :data:`envs.scenes.SCENARIOS` (set by the registered id).
-        robot: ``"panda"`` (default) or ``"ur5"``.
+        robot: ``"panda"`` (default) or ``"ur5"`` (Reach and ReachGaze only).
         mode: Stack mode, ``"strict"`` (default, eq. 1.9) or ``"soft"`` (eq. 1.10).
         reward_type: ``"dense"`` (default) or ``"sparse"``.
         action_mode: ``"references"`` (default) or ``"joint"``.
@@ -166,6 +168,10 @@ class TaskStackEnv(gym.Env):
         self.solver = solver
         self.scenario = SCENARIOS[scenario]
         self.setup = ROBOT_SETUPS[robot]
+        if self.scenario.avoid and not self.setup.avoid_scenes:
+            valid = [name for name, setup in ROBOT_SETUPS.items() if setup.avoid_scenes]
+            raise ValueError(f"the {scenario} scenes are not built for robot {robot!r} (see envs.scenes.ROBOT_SETUPS); "
+                             f"robots with avoid scenes: {', '.join(map(repr, valid))}")
         self.robot_name = robot
         self.mode = mode
         self.reward_type = reward_type
@@ -204,7 +210,8 @@ class TaskStackEnv(gym.Env):
         self.avoid = None
         self.meter = None
         if sc.avoid:
-            self.panel = Obstacle.box(PANEL_SIZE, pin.SE3(np.eye(3), self.start + [0.0, 0.0, 1.0]), name="panel")
+            self.panel_size = panel_size(self.setup)
+            self.panel = Obstacle.box(self.panel_size, pin.SE3(np.eye(3), self.start + [0.0, 0.0, 1.0]), name="panel")
             self.avoid = CollisionDistance(robot, [self.panel], self_collision=False, safety_distance=SAFETY_DISTANCE,
                                            influence_distance=INFLUENCE_DISTANCE, name="avoid")
             # Robot–obstacle distances for info and the collision flag (the avoidance term's own pairs).
@@ -255,10 +262,11 @@ class TaskStackEnv(gym.Env):
             self.observation_layout[name] = slice(start, start + size)
             start += size
         obs_dim = start
+        bound = OBSERVATION_BOUND
         self.observation_space = spaces.Dict({
-            "observation": spaces.Box(-np.inf, np.inf, (obs_dim,), np.float64),
-            "achieved_goal": spaces.Box(-np.inf, np.inf, (3,), np.float64),
-            "desired_goal": spaces.Box(-np.inf, np.inf, (3,), np.float64),
+            "observation": spaces.Box(-bound, bound, (obs_dim,), np.float64),
+            "achieved_goal": spaces.Box(-bound, bound, (3,), np.float64),
+            "desired_goal": spaces.Box(-bound, bound, (3,), np.float64),
         })
         if self.action_mode == "joint":
             n_act = nv
@@ -278,12 +286,6 @@ class TaskStackEnv(gym.Env):
         centre, velocity = self.scene.panel_state(t)
         self.panel.set_pose(pin.SE3(self.scene.panel_rotation, centre))
         self.panel.set_velocity(velocity)
-
-    def obstacle_regions(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """Obstacles as (centre (m), rotation, half extents (m)) boxes in the world, for scripted policies."""
-        if self.panel is None:
-            return []
-        return [(self.panel.position.copy(), self.panel.pose.rotation.copy(), 0.5 * PANEL_SIZE)]
 
     # ------------------------------------------------------------ observation
     def _measure(self):
@@ -310,7 +312,8 @@ class TaskStackEnv(gym.Env):
             self._collision = self._collision or min_d <= 0.0
         if len(self.phases) > 1:
             parts.append(np.asarray([p == self.phase for p in self.phases], dtype=float))
-        obs = {"observation": np.concatenate(parts).astype(np.float64), "achieved_goal": hand,
+        vector = np.clip(np.concatenate(parts), -OBSERVATION_BOUND, OBSERVATION_BOUND)
+        obs = {"observation": vector, "achieved_goal": hand,
                "desired_goal": self.scene.goal.copy()}
         reach_err = float(np.linalg.norm(hand - self.scene.goal))
         gaze_deg = float(np.degrees(gaze_err))
@@ -361,7 +364,7 @@ class TaskStackEnv(gym.Env):
         self._move_obstacles(0.0)
         if self.panel is not None:
             # Half extents along the world axes (the panels are axis-aligned: |R| h is exact).
-            self._panel_half_extents = np.abs(self.scene.panel_rotation).dot(0.5 * PANEL_SIZE)
+            self._panel_half_extents = np.abs(self.scene.panel_rotation).dot(0.5 * self.panel_size)
             self.world.sync_obstacles([self.panel])
         self.execution.reset(self.q0)
         for stack in self.stacks.values():

@@ -6,7 +6,7 @@ terms an environment has (gaze? obstacles, static or moving?); a
 from the env's seeded generator, so that ``reset(seed=s)`` fixes it.
 
 The avoid scenes are built to trap reactive avoidance: a panel (a thin box,
-``PANEL_SIZE``) stands across the middle of the straight segment from the
+:func:`panel_size`) stands across the middle of the straight segment from the
 hand's start to the goal. Sent straight to the goal, the reach task presses
 the hand against the panel's face, where the distance inequality
 (DESIGN.md 2.6) stops it and the tangential pull is close to zero: a local
@@ -31,24 +31,40 @@ class RobotSetup:
     Attributes:
         hand: Frame reached with (its origin is the hand point).
         q0: Start configuration (rad); the hand starts above the table, pointing down.
-        low, high: Workspace box (m, world) of the reach reference and of Reach-v0 goals.
+        low, high: Workspace box (m, world) of the reach reference.
+        goal_low, goal_high: Box (m, world) of the Reach and ReachGaze goals, inside the workspace
+            where looking down at a point on the table is feasible from the goal.
         lateral: Unit vector (world) from the start towards the avoid scenes' goals (either sign).
         width: Unit vector (world) along the panel's width, horizontal and ⟂ ``lateral``.
+        panel_shift: Offset (m) of the avoid scenes' panel along ``width`` from the start→goal segment
+            (a long forearm that sweeps over the panel's inner end needs it moved outwards).
+        panel_height: Panel height (m) in the avoid scenes.
+        avoid_scenes: Whether the avoid scenes are built for this robot (the scripted baseline
+            gets through them); see :data:`ROBOT_SETUPS`.
     """
 
     hand: str
     q0: tuple
     low: tuple
     high: tuple
+    goal_low: tuple
+    goal_high: tuple
     lateral: tuple = (0.0, 1.0, 0.0)
     width: tuple = (1.0, 0.0, 0.0)
+    panel_shift: float = 0.0
+    panel_height: float = 0.30
+    avoid_scenes: bool = True
 
 
 ROBOT_SETUPS: dict[str, RobotSetup] = {
     "panda": RobotSetup("panda_hand_tcp", (0.0, -0.4, 0.0, -2.2, 0.0, 1.9, 0.8),
-                        (0.2, -0.55, 0.1), (0.8, 0.55, 0.85)),
+                        (0.2, -0.55, 0.1), (0.8, 0.55, 0.85), (0.3, -0.35, 0.2), (0.6, 0.35, 0.6)),
+    # UR5: Reach and ReachGaze only. In the panel scenes its long forearm, swinging with the
+    # shoulder joint, sweeps across the panel's top whichever way the hand goes over it (measured:
+    # the scripted route reached 0–25 % of 20 seeds for panel shifts 0.1–0.15 m, heights 0.2–0.3 m).
     "ur5": RobotSetup("tool0", (0.0, -1.2, 1.4, -1.5, -1.5, 0.3),
-                      (0.25, -0.45, 0.1), (0.8, 0.55, 0.75)),
+                      (0.25, -0.45, 0.1), (0.8, 0.55, 0.75), (0.35, -0.3, 0.15), (0.7, 0.45, 0.5),
+                      avoid_scenes=False),
 }
 
 
@@ -79,8 +95,14 @@ SCENARIOS: dict[str, Scenario] = {
     "reach_gaze_avoid_moving": Scenario("reach_gaze_avoid_moving", gaze=True, obstacles="moving"),
 }
 
-#: Panel size (m): thickness along ``lateral``, width along ``width``, height along z.
-PANEL_SIZE = np.array([0.04, 0.26, 0.30])
+#: Panel thickness (along ``lateral``) and width (along ``width``), m; the height is per robot.
+PANEL_THICKNESS = 0.04
+PANEL_WIDTH = 0.26
+
+
+def panel_size(setup: "RobotSetup") -> np.ndarray:
+    """Full side lengths (m) of the avoid scenes' panel in its own frame (lateral, width, up)."""
+    return np.array([PANEL_THICKNESS, PANEL_WIDTH, setup.panel_height])
 #: Distance (m) from the start to the goal along ``lateral`` in the avoid scenes (before noise).
 AVOID_REACH = 0.48
 #: Where the panel stands on the start→goal segment (fraction of the way).
@@ -135,9 +157,9 @@ def sample_scene(scenario: Scenario, setup: RobotSetup, start: np.ndarray, rng: 
     low, high = np.asarray(setup.low), np.asarray(setup.high)
     lateral, width, up = np.asarray(setup.lateral), np.asarray(setup.width), np.array([0.0, 0.0, 1.0])
     if not scenario.avoid:
-        # Goals at least 10 cm from the start, inside the box shrunk by 5 cm.
+        # Goals at least 10 cm from the start.
         for _ in range(100):
-            goal = rng.uniform(low + 0.05, high - 0.05)
+            goal = rng.uniform(setup.goal_low, setup.goal_high)
             if np.linalg.norm(goal - start) > 0.10:
                 break
         inspect = _inspection_point(goal, lateral, width, rng) if scenario.gaze else goal.copy()
@@ -145,7 +167,8 @@ def sample_scene(scenario: Scenario, setup: RobotSetup, start: np.ndarray, rng: 
     side = rng.choice([-1.0, 1.0])
     goal = (start + side * (AVOID_REACH + rng.uniform(-0.03, 0.05)) * lateral
             + rng.uniform(-0.05, 0.05) * width + rng.uniform(-0.08, 0.04) * up)
-    centre = start + PANEL_FRACTION * (goal - start) + rng.uniform(-0.02, 0.02) * width + rng.uniform(-0.03, 0.03) * up
+    centre = (start + PANEL_FRACTION * (goal - start) + (setup.panel_shift + rng.uniform(-0.02, 0.02)) * width
+              + rng.uniform(-0.03, 0.03) * up)
     rotation = np.column_stack([lateral, np.cross(up, lateral), up])  # right-handed: thin along lateral
     inspect = _inspection_point(goal, side * lateral, width, rng)
     moving = scenario.obstacles == "moving"

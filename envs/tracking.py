@@ -9,7 +9,9 @@ the torque is computed from the current measured state::
     τ = RNEA(q, v, q̈ + K_p (q_ref ⊖ q) + K_d (v_ref − v))        (N·m)
 
 i.e. inverse dynamics of the commanded acceleration plus a joint PD on the
-integrated references, on the same URDF as PyBullet's model. The joint
+integrated references, on the same URDF as PyBullet's model. References are
+held inside the URDF position limits (at rest there), so that a reference
+cannot wind up against a joint stop. The joint
 tracking error ``‖q_ref − q‖∞`` (rad) is logged. With ``control="position"``
 the references go to PyBullet's position motors instead (no feed-forward).
 
@@ -134,6 +136,8 @@ class TrackedExecution:
         if self.substeps < 1 or abs(self.substeps * world.time_step - self.control_dt) > 1e-9:
             raise ValueError(f"control_dt={control_dt} s must be a multiple of the physics step {world.time_step} s")
         self.tracker = ComputedTorque(world.robot) if tracker is None else tracker
+        self._lower = world.robot.lower_position_limit
+        self._upper = world.robot.upper_position_limit
         self.reset(world.measured_state()[0])
 
     def reset(self, q0) -> None:
@@ -152,6 +156,12 @@ class TrackedExecution:
         out = self.controller.step(q, v)
         v_next = self.v_ref + dt * out.qdd
         q_next = pin.integrate(model, self.q_ref, dt * v_next)
+        # Anti-windup: PyBullet stops a joint at its URDF limit; a reference integrated past it would make
+        # the PD push ever harder into the stop. Hold the reference at the limit, at rest there.
+        over = (q_next > self._upper) | (q_next < self._lower)
+        if over.any():
+            q_next = np.clip(q_next, self._lower, self._upper)
+            v_next = np.where(over, 0.0, v_next)
         dq, dv = q_next - self.q_ref, v_next - self.v_ref  # the world's joints are 1-DoF: q is a vector space
         for i in range(self.substeps):
             s = (i + 1) / self.substeps

@@ -141,10 +141,10 @@ class ScriptedPolicy:
 
     The gaze target is left on the inspection point (zero offset). The phase
     is ``phase`` (default: the env's first, avoidance > reach > gaze) until
-    the hand is within ``settle_radius`` of the goal; then, where the env has
-    it, ``settle_phase`` (avoidance > gaze > reach): near the goal the arm may
-    rest against the panel at d_s, and the camera, last in the first
-    ordering, would be left off target.
+    the hand is within ``settle_radius`` of the goal; then ``settle_phase``
+    (gaze above reach, below avoidance): near the goal the arm may rest
+    against the panel at d_s or a joint limit, and the camera, last in the
+    first ordering, would be left off target.
 
     Args:
         env: A ``TaskStack/*`` environment (wrapped or not) in the references action mode.
@@ -152,7 +152,8 @@ class ScriptedPolicy:
             capsule (~5 cm), d_s (5 cm) and a margin.
         tolerance: Distance (m) to a via point's height at which the next leg starts.
         phase: Phase to select; default the first of the env's phases.
-        settle_phase: Phase near the goal (ignored if the env has no such phase).
+        settle_phase: Phase near the goal; default ``"avoid>gaze>reach"`` or ``"gaze>reach"``,
+            whichever the env has (else ``phase``).
         settle_radius: Hand–goal distance (m) below which ``settle_phase`` is selected.
 
     Raises:
@@ -162,7 +163,7 @@ class ScriptedPolicy:
     MODES = ("direct", "climb", "across")
 
     def __init__(self, env, clearance: float = 0.13, tolerance: float = 0.04, phase: str | None = None,
-                 settle_phase: str = "avoid>gaze>reach", settle_radius: float = 0.03):
+                 settle_phase: str | None = None, settle_radius: float = 0.03):
         u = env.unwrapped
         if u.action_mode != "references":
             raise ValueError(f"the scripted policy drives the 'references' action mode, not {u.action_mode!r}")
@@ -175,7 +176,11 @@ class ScriptedPolicy:
         self.phase = self.phases[0] if phase is None else phase
         if self.phase not in self.phases:
             raise ValueError(f"unknown phase {self.phase!r}; valid: {', '.join(self.phases)}")
-        self.settle_phase = settle_phase if settle_phase in self.phases else self.phase
+        if settle_phase is None:  # the env's ordering that puts the gaze right below avoidance
+            settle_phase = next((p for p in ("avoid>gaze>reach", "gaze>reach") if p in self.phases), self.phase)
+        if settle_phase not in self.phases:
+            raise ValueError(f"unknown settle_phase {settle_phase!r}; valid: {', '.join(self.phases)}")
+        self.settle_phase = settle_phase
         self.settle_radius = float(settle_radius)
         for name, value in (("clearance", clearance), ("tolerance", tolerance), ("settle_radius", settle_radius)):
             if not (np.isfinite(value) and value >= 0):

@@ -2,33 +2,61 @@
 """Scripted reach + gaze + collision avoidance on the Panda (the card's multi-task demo).
 
 The Panda's hand reaches a goal position while its wrist camera looks at a
-separate inspection point, and a sphere obstacle sits on the straight path
-from the hand to the goal. Four variants:
+separate inspection point, with an obstacle on the straight path from the
+hand to the goal. Four variants:
 
 * ``static_strict`` / ``moving_strict`` — strict hierarchy (eq. 1.9):
-  avoidance > reach > gaze > posture;
+  avoidance > reach > gaze (> posture);
 * ``static_soft`` / ``moving_soft`` — the same levels soft-weighted (eq. 1.10),
   avoidance's slack weighted far above the tasks;
 
-with the obstacle static or moving across the path. Every variant has hard
-joint bounds (DESIGN.md 2.5) and self-collision pairs in the avoidance term
-(DESIGN.md 2.6). A scripted router (``policies.scripted.ViaPointRouter``)
-sends the reach task a via point beside the obstacle while the straight way
-is blocked. Measured without it (static variants): the avoidance rows alone
-also slide the hand around this sphere, but graze d_s (4.9 cm at closest,
-against 6.8 cm with the router) — obstacles placed to trap reactive avoidance
-are the environment issue's scenes.
+with the obstacle static or moving across the path. Two simulations:
+
+``--sim kinematic`` (default): the controller on the kinematic double
+integrator (``taskstack.simulate``, control period ``--dt``, default 10 ms).
+The obstacle is a sphere; every variant has hard joint bounds (DESIGN.md 2.5)
+and self-collision pairs in the avoidance term (DESIGN.md 2.6), and a posture
+level of its own. A scripted router (``policies.scripted.ViaPointRouter``)
+sends the reach task a via point beside the sphere while the straight way is
+blocked. Measured without it (static variants): the avoidance rows alone also
+slide the hand around this sphere, but graze d_s (4.9 cm at closest, against
+6.8 cm with the router) — obstacles placed to trap reactive avoidance are the
+environment issue's scenes, which the PyBullet path runs.
+
+``--sim pybullet``: the Gymnasium environments, stepped in PyBullet —
+``TaskStack/ReachGazeAvoid-v0`` (static panel) for the ``static_*`` variants,
+``TaskStack/ReachGazeAvoidMoving-v0`` (the panel sliding along its width) for
+the ``moving_*`` ones, made with ``mode="strict"``/``"soft"``. The high-level
+decisions come from the scripted policy of the collision issue
+(``policies.scripted.ScriptedPolicy``): the reach reference climbs over the
+panel's top edge, goes across above the goal, then the goal itself; the phase
+is avoidance > reach > gaze, switched to avoidance > gaze > reach within 3 cm
+of the goal. Environment defaults: physics with joint PD and inverse dynamics
+(computed torque from the measured state) at 200 Hz, the QP at 20 Hz, one env
+step = 0.1 s. The scene is drawn by ``reset(seed=--seed)`` (default 0). The
+env is made with ``distance_threshold`` = 1 cm and ``gaze_threshold_deg`` =
+1° (the success criteria below) and ``max_episode_steps`` = ``--duration`` /
+0.1 s; the episode ends on success, on a collision, or at that limit. Solver
+failures are env steps in which some level's worst QP status is not optimal
+(the env reports per-step statuses, not per-solve ones).
 
 Usage::
 
     python scripts/demo_reach_gaze_avoid.py --sim kinematic --out results/demo
+    python scripts/demo_reach_gaze_avoid.py --sim pybullet --out results/demo_pb --gif
 
 writes ``DIR/<variant>.png`` (minimum robot–obstacle distance with d_s, reach
-error, gaze angle error vs time) and ``DIR/summary.json``. ``--sim pybullet``
-runs the same controllers in PyBullet from the measured state, with computed
-torque (:mod:`envs.tracking`; 1 kHz physics, 100 Hz control), adds
-``joint_tracking_error_rad`` to the summary, and with ``--gif`` writes an
-animation per variant.
+error, gaze angle error vs time; shaded while the router/policy detours) and
+``DIR/summary.json``: per variant ``min_distance_m``, ``safety_distance_m``,
+``final_reach_error_m``, ``final_gaze_error_deg``, ``time_to_reach_s`` (first
+time within 1 cm, else null), ``solver_failures``, ``success`` (never closer
+than d_s − 5 mm, finally within 1 cm and 1°, no failed solve; with PyBullet
+also the env's ``is_success`` and no collision) and ``detours``. The PyBullet
+path adds ``joint_tracking_error_rad`` (largest ‖q_ref − q‖∞ of the run),
+``collisions``, ``seed``, ``env_id`` and ``steps``, and with ``--gif`` writes
+``DIR/<variant>.gif`` (the env's 320×240 ``rgb_array`` frames, the reset
+frame and one per env step, 10 fps). The exit code is 0 only if every variant
+succeeds.
 """
 
 from __future__ import annotations
@@ -53,6 +81,10 @@ REACH_TOLERANCE = 0.01  # m: reached when the hand is within this of the goal
 GAZE_TOLERANCE_DEG = 1.0
 Q_START = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785])
 HAND = "panda_hand_tcp"
+#: --sim pybullet: the environments of the static and the moving variants, and their step (s).
+ENV_STATIC = "TaskStack/ReachGazeAvoid-v0"
+ENV_MOVING = "TaskStack/ReachGazeAvoidMoving-v0"
+ENV_DT = 0.1
 
 
 @dataclass
@@ -93,11 +125,11 @@ class VariantResult:
     gaze_error_deg: np.ndarray
     router_mode: list[str]
     summary: dict
+    detour_label: str = "router: detour via point"
 
 
-def run_variant(name: str, duration: float, dt: float, progress: bool = False, sim: str = "kinematic",
-                gif: Path | None = None) -> VariantResult:
-    """Simulate one variant on the kinematic double integrator or in PyBullet (computed torque)."""
+def run_variant(name: str, duration: float, dt: float, progress: bool = False) -> VariantResult:
+    """Simulate one variant on the kinematic double integrator (``--sim kinematic``)."""
     moving = name.startswith("moving")
     mode = name.split("_")[1]
     robot = ts.load_robot("panda")
@@ -131,34 +163,8 @@ def run_variant(name: str, duration: float, dt: float, progress: bool = False, s
         log_g.append(float(np.degrees(gaze.gaze_angle(kin))))
         log_mode.append(router.mode)
 
-    tracking = None
-    if sim == "kinematic":
-        traj = ts.simulate(stack, Q_START, dt=dt, duration=duration, before_step=before_step, progress=progress)
-        failures = traj.solver_failures
-    else:
-        from envs.tracking import run_in_pybullet
-        from envs.world import PyBulletWorld
-
-        world = PyBulletWorld(robot, render_mode="rgb_array" if gif else None)
-        frames = []
-
-        def pybullet_step(t, q, v):
-            before_step(t, q, v)
-            world.sync_obstacles([ball])
-            if gif is not None and len(log_t) % 5 == 1:
-                frames.append(world.render(width=320, height=240, target=(0.3, 0.1, 0.45), distance=1.3, yaw=70.0))
-
-        try:
-            run = run_in_pybullet(stack, world, Q_START, duration=duration, control_dt=dt, before_step=pybullet_step)
-        finally:
-            world.close()
-        failures = run.solver_failures
-        tracking = float(run.tracking_error.max())
-        if gif is not None and frames:
-            from PIL import Image
-
-            images = [Image.fromarray(f) for f in frames]
-            images[0].save(gif, save_all=True, append_images=images[1:], duration=50, loop=0)
+    traj = ts.simulate(stack, Q_START, dt=dt, duration=duration, before_step=before_step, progress=progress)
+    failures = traj.solver_failures
     t = np.asarray(log_t)
     d = np.asarray(log_d)
     e = np.asarray(log_e)
@@ -176,9 +182,85 @@ def run_variant(name: str, duration: float, dt: float, progress: bool = False, s
                         and g[-1] < GAZE_TOLERANCE_DEG and failures == 0),
         "detours": sum(m == "detour" for _, m in router.events),
     }
-    if tracking is not None:
-        summary["joint_tracking_error_rad"] = tracking
     return VariantResult(t, d, e, g, log_mode, summary)
+
+
+def run_env_variant(name: str, duration: float, seed: int = 0, gif: Path | None = None) -> VariantResult:
+    """Run one variant as an episode of the Gymnasium env in PyBullet, driven by the scripted policy.
+
+    Logged per env step (t = step index × ``env.unwrapped.dt``, from the reset observation at t = 0):
+    the env's ``min_distance_m``, ``reach_error_m``, ``gaze_error_deg``, ``tracking_error_rad`` and the
+    policy's mode in effect from that observation on (``"detour"`` in ``router_mode`` while it is not
+    ``"direct"``, so that the figures shade it as for the kinematic router).
+    """
+    import gymnasium as gym
+
+    import envs
+    from envs.core import SAFETY_DISTANCE as ENV_SAFETY_DISTANCE
+    from policies.scripted import ScriptedPolicy
+
+    moving = name.startswith("moving")
+    mode = name.split("_")[1]
+    env_id = ENV_MOVING if moving else ENV_STATIC
+    steps = max(1, int(round(duration / ENV_DT)))
+    gym.register_envs(envs)
+    env = gym.make(env_id, mode=mode, render_mode="rgb_array" if gif is not None else None,
+                   distance_threshold=REACH_TOLERANCE, gaze_threshold_deg=GAZE_TOLERANCE_DEG, max_episode_steps=steps)
+    try:
+        dt = env.unwrapped.dt
+        if abs(dt - ENV_DT) > 1e-9:
+            raise RuntimeError(f"{env_id} steps {dt} s, the demo expects {ENV_DT} s (its episode length)")
+        policy = ScriptedPolicy(env)
+        obs, info = env.reset(seed=seed)
+        policy.reset()
+        infos, modes, frames = [info], [], []
+        if gif is not None:
+            frames.append(env.render())
+        while True:
+            action = policy(obs)
+            modes.append(policy.mode)
+            obs, _, terminated, truncated, info = env.step(action)
+            infos.append(info)
+            if gif is not None:
+                frames.append(env.render())
+            if terminated or truncated:
+                break
+    finally:
+        env.close()
+    modes.append(modes[-1])  # the final observation takes no decision
+    t = dt * np.arange(len(infos))
+    d = np.array([i["min_distance_m"] for i in infos])
+    e = np.array([i["reach_error_m"] for i in infos])
+    g = np.array([i["gaze_error_deg"] for i in infos])
+    tracking = np.array([i["tracking_error_rad"] for i in infos])
+    failures = sum(any(s != "optimal" for s in i["qp_status"].values()) for i in infos[1:])
+    collisions = sum(bool(i["collision"]) for i in infos)
+    reached = np.flatnonzero(e < REACH_TOLERANCE)
+    time_to_reach = float(t[reached[0]]) if reached.size else None
+    detours = sum(m == "climb" and prev != "climb" for prev, m in zip(["direct", *modes[:-1]], modes))
+    summary = {
+        "min_distance_m": float(d.min()),
+        "safety_distance_m": ENV_SAFETY_DISTANCE,
+        "final_reach_error_m": float(e[-1]),
+        "final_gaze_error_deg": float(g[-1]),
+        "time_to_reach_s": time_to_reach,
+        "solver_failures": int(failures),
+        "success": bool(infos[-1]["is_success"] and d.min() >= ENV_SAFETY_DISTANCE - 0.005
+                        and collisions == 0 and failures == 0),
+        "detours": int(detours),
+        "joint_tracking_error_rad": float(tracking.max()),
+        "collisions": int(collisions),
+        "seed": int(seed),
+        "env_id": env_id,
+        "steps": len(infos) - 1,
+    }
+    if gif is not None:
+        from PIL import Image
+
+        images = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
+        images[0].save(gif, save_all=True, append_images=images[1:], duration=100, loop=0)
+    router_mode = ["direct" if m == "direct" else "detour" for m in modes]
+    return VariantResult(t, d, e, g, router_mode, summary, detour_label="policy: reference over the panel")
 
 
 def plot_variant(name: str, res: VariantResult, path: Path) -> None:
@@ -193,7 +275,7 @@ def plot_variant(name: str, res: VariantResult, path: Path) -> None:
     for ax in axes:
         if detour.any():
             ax.fill_between(res.t, 0, 1, where=detour, transform=ax.get_xaxis_transform(), color="tab:orange",
-                            alpha=0.12, label="router: detour via point")
+                            alpha=0.12, label=res.detour_label)
     axes[0].plot(res.t, 100 * res.min_distance, color="tab:blue", label="min robot–obstacle distance")
     axes[0].axhline(100 * SAFETY_DISTANCE, color="tab:red", ls="--", label=f"d_s = {100 * SAFETY_DISTANCE:.0f} cm")
     axes[0].set_ylabel("distance (cm)")
@@ -220,13 +302,15 @@ def plot_variant(name: str, res: VariantResult, path: Path) -> None:
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sim", choices=["kinematic", "pybullet"], default="kinematic",
-                        help="kinematic double integrator (default) or PyBullet with computed torque (1 kHz physics)")
+                        help="kinematic double integrator (default) or the Gymnasium envs in PyBullet")
     parser.add_argument("--out", type=Path, required=True, help="output directory")
     parser.add_argument("--duration", type=float, default=6.0, help="simulated time per variant (s)")
-    parser.add_argument("--dt", type=float, default=0.01, help="control period (s)")
+    parser.add_argument("--dt", type=float, default=0.01,
+                        help="kinematic control period (s); the PyBullet envs keep their own rates")
+    parser.add_argument("--seed", type=int, default=0, help="with --sim pybullet: the scene seed passed to reset")
     parser.add_argument("--variant", action="append", choices=VARIANTS, help="run only this variant (repeatable)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
-    parser.add_argument("--progress", action="store_true", help="show a progress bar per variant")
+    parser.add_argument("--progress", action="store_true", help="--sim kinematic: show a progress bar per variant")
     parser.add_argument("--gif", action="store_true", help="with --sim pybullet: also write DIR/<variant>.gif")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -234,7 +318,10 @@ def main(argv: list[str] | None = None) -> dict:
     summary, results = {}, {}
     for name in args.variant or VARIANTS:
         gif = args.out / f"{name}.gif" if (args.gif and args.sim == "pybullet") else None
-        res = run_variant(name, args.duration, args.dt, args.progress, sim=args.sim, gif=gif)
+        if args.sim == "pybullet":
+            res = run_env_variant(name, args.duration, seed=args.seed, gif=gif)
+        else:
+            res = run_variant(name, args.duration, args.dt, args.progress)
         results[name] = res
         summary[name] = res.summary
         if not args.no_plots:

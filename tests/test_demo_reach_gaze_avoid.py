@@ -1,4 +1,5 @@
-"""The scripted reach + gaze + avoidance demo (kinematic simulation) meets d_s and its goals in every variant."""
+"""The scripted reach + gaze + avoidance demo meets d_s and its goals: every variant in the kinematic
+simulation, the strict ones as episodes of the Gymnasium envs in PyBullet (``--sim pybullet``)."""
 
 from __future__ import annotations
 
@@ -59,18 +60,51 @@ def test_figures_are_written(tmp_path):
     assert png.is_file() and png.stat().st_size > 20_000
 
 
-def test_pybullet_variant_tracks_the_qp_and_keeps_the_safety_distance(tmp_path):
-    """--sim pybullet: the same controller from the measured PyBullet state, computed torque at 1 kHz.
+PYBULLET_KEYS = KEYS | {"joint_tracking_error_rad", "detours", "collisions", "seed", "env_id", "steps"}
+# Largest ‖q_ref − q‖∞ over the episode. Measured (seed 0, default env rates: 200 Hz physics, 20 Hz QP):
+# 0.019 rad in static_strict and in moving_strict; the bound leaves 2.5× margin.
+TRACKING_BOUND_RAD = 0.05
 
-    The static strict variant still reaches and looks while keeping d_s − 5 mm, and the joints
-    track the QP's integrated references within 0.01 rad.
-    """
+
+def check_pybullet_summary(s: dict, env_id: str) -> None:
+    assert PYBULLET_KEYS <= set(s)
+    assert s["env_id"] == env_id and s["seed"] == 0
+    assert s["success"]
+    assert s["min_distance_m"] >= s["safety_distance_m"] - 0.005
+    assert s["collisions"] == 0
+    assert s["solver_failures"] == 0
+    assert s["final_reach_error_m"] < 0.01 and s["final_gaze_error_deg"] < 1.0
+    assert s["time_to_reach_s"] is not None
+    assert 0 < s["steps"] <= 60  # the default 6 s at 0.1 s per env step
+    assert s["detours"] >= 1  # the panel is in the way: the policy's reference goes over it
+    assert s["joint_tracking_error_rad"] < TRACKING_BOUND_RAD
+
+
+def test_pybullet_static_strict_episode_succeeds_and_keeps_the_safety_distance(tmp_path):
+    """--sim pybullet drives ReachGazeAvoid-v0 with the scripted policy: success, d_s − 5 mm, joints tracked."""
     pytest.importorskip("pybullet")
     demo = load_demo()
     result = demo.main(["--sim", "pybullet", "--out", str(tmp_path), "--variant", "static_strict", "--no-plots"])
-    s = result["summary"]["static_strict"]
-    assert s["min_distance_m"] >= s["safety_distance_m"] - 0.005
-    assert s["final_reach_error_m"] < 0.01
-    assert s["final_gaze_error_deg"] < 1.0
-    assert s["solver_failures"] == 0
-    assert s["joint_tracking_error_rad"] < 0.01
+    on_disk = json.loads((tmp_path / "summary.json").read_text())
+    assert set(on_disk) == {"static_strict"}
+    assert on_disk["static_strict"] == result["summary"]["static_strict"]
+    check_pybullet_summary(on_disk["static_strict"], "TaskStack/ReachGazeAvoid-v0")
+    res = result["results"]["static_strict"]
+    assert len(res.t) == on_disk["static_strict"]["steps"] + 1  # the reset observation and one per env step
+    assert any(m == "detour" for m in res.router_mode)  # shaded in the figures
+
+
+def test_pybullet_moving_strict_episode_succeeds_and_writes_a_gif(tmp_path):
+    """The moving panel (ReachGazeAvoidMoving-v0) with --gif: the same semantics, and an animated GIF."""
+    pytest.importorskip("pybullet")
+    from PIL import Image
+
+    demo = load_demo()
+    result = demo.main(["--sim", "pybullet", "--out", str(tmp_path), "--variant", "moving_strict", "--no-plots",
+                        "--gif"])
+    s = json.loads((tmp_path / "summary.json").read_text())["moving_strict"]
+    check_pybullet_summary(s, "TaskStack/ReachGazeAvoidMoving-v0")
+    assert result["summary"]["moving_strict"] == s
+    with Image.open(tmp_path / "moving_strict.gif") as gif:
+        assert gif.n_frames > 5  # reset frame + one per env step (Pillow may merge identical ones)
+        assert gif.size == (320, 240)

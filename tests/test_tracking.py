@@ -62,3 +62,41 @@ def test_control_period_must_be_a_multiple_of_the_physics_step(panda):
             run_in_pybullet(stack, world, Q0["panda"], duration=0.1, control_dt=0.0105)
     finally:
         world.close()
+
+
+class _PushPast:
+    """A controller that keeps accelerating joint 2 towards (and past) its upper limit, as a QP at a stop would."""
+
+    def __init__(self, nv: int):
+        self.qdd = np.zeros(nv)
+        self.qdd[1] = 4.0
+
+    def step(self, q, v):
+        from envs.tracking import JointTargetOutput
+
+        return JointTargetOutput(self.qdd.copy(), ts.SolveStatus.OPTIMAL)
+
+
+def test_references_do_not_wind_up_past_a_joint_stop(panda):
+    """PyBullet stops the joint at its URDF limit: the integrated reference is held there at rest, so the
+    tracking error stays small instead of growing step after step (and the PD does not push into the stop)."""
+    from envs.tracking import TrackedExecution
+
+    world = PyBulletWorld(panda, floor=False)
+    try:
+        execution = TrackedExecution(_PushPast(panda.nv), world, control_dt=0.05)
+        q0 = Q0["panda"].copy()
+        q0[1] = panda.upper_position_limit[1] - 0.2
+        execution.reset(q0)
+        errors = []
+        for _ in range(40):  # 2 s: the push reaches the stop after about 0.3 s
+            q, v = world.measured_state()
+            errors.append(execution.tracking_error(q))
+            execution.control_step(q, v)
+        q, _ = world.measured_state()
+    finally:
+        world.close()
+    assert execution.q_ref[1] == pytest.approx(panda.upper_position_limit[1])
+    assert execution.v_ref[1] == 0.0
+    assert q[1] == pytest.approx(panda.upper_position_limit[1], abs=0.02)
+    assert max(errors[-20:]) < 0.02
