@@ -374,8 +374,10 @@ class TaskStackEnv(gym.Env):
         else:
             self._controller.set_target(self.q0)
         self.reach.set_target(self.start)
+        self.world.set_point_marker("goal", self.scene.goal, rgba=(0.2, 0.8, 0.3, 0.9))
         if self.gaze is not None:
             self.gaze.set_gaze_target(self.scene.inspect)
+            self.world.set_point_marker("inspect", self.scene.inspect, radius=0.015, rgba=(0.2, 0.4, 0.9, 0.9))
         return self._observe()
 
     def _sample_clear_scene(self) -> SceneSample:
@@ -444,8 +446,11 @@ class TaskStackEnv(gym.Env):
         """An RGB frame (``rgb_array``, headless TinyRenderer); ``human`` mode draws itself."""
         if self.render_mode == "rgb_array":
             width, height = self.render_size
-            return self.world.render(width=width, height=height, target=tuple(self.start * [0.6, 1.0, 0.8]),
-                                     distance=1.5, yaw=60.0, pitch=-25.0)
+            # A three-quarter view from the goal's side of the arm (mirrored with the goal): the panel
+            # does not hide the hand going over it.
+            side = 1.0 if self.scene.goal[1] >= self.start[1] else -1.0
+            return self.world.render(width=width, height=height, target=(0.4, 0.0, 0.4), distance=1.25,
+                                     yaw=90.0 + side * 55.0, pitch=-25.0)
         return None
 
     def close(self):

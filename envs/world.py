@@ -105,6 +105,7 @@ class PyBulletWorld:
             p.setJointMotorControl2(self.body, j, p.POSITION_CONTROL, targetPosition=value, force=1e3,
                                     physicsClientId=cid)
         self._markers: dict[int, int] = {}
+        self._points: dict[str, int] = {}
 
     # ------------------------------------------------------------------ state
     def reset(self, q, v=None) -> None:
@@ -177,6 +178,29 @@ class PyBulletWorld:
         geom = p.GEOM_CAPSULE if shape.kind == "capsule" else p.GEOM_CYLINDER
         return p.createVisualShape(geom, radius=shape.radius, length=shape.length, rgbaColor=color,
                                    physicsClientId=cid)
+
+    def set_point_marker(self, name: str, position, radius: float = 0.02, rgba=(0.2, 0.8, 0.3, 0.9)) -> None:
+        """Show a point (a goal, an inspection point) as a collision-free sphere at ``position`` (m, world).
+
+        The first call with a ``name`` creates the body; later calls move it.
+        """
+        p, cid = self._p, self.client
+        pos = np.asarray(position, dtype=float)
+        if pos.shape != (3,) or not np.all(np.isfinite(pos)):
+            raise InvalidParameterError(f"marker {name!r} position must be 3 finite values (m), got {position!r}")
+        body = self._points.get(name)
+        if body is None:
+            shape = p.createVisualShape(p.GEOM_SPHERE, radius=float(radius), rgbaColor=list(rgba), physicsClientId=cid)
+            body = self._points[name] = p.createMultiBody(0, -1, shape, pos.tolist(), physicsClientId=cid)
+        else:
+            p.resetBasePositionAndOrientation(body, pos.tolist(), [0.0, 0.0, 0.0, 1.0], physicsClientId=cid)
+
+    def point_marker_position(self, name: str) -> np.ndarray:
+        """Position (m) of a point marker made by :meth:`set_point_marker`."""
+        if name not in self._points:
+            raise InvalidParameterError(f"no point marker {name!r}; markers: {sorted(self._points)}")
+        pos, _ = self._p.getBasePositionAndOrientation(self._points[name], physicsClientId=self.client)
+        return np.array(pos)
 
     def marker_position(self, obstacle) -> np.ndarray:
         """Position (m) of an obstacle's marker body."""
