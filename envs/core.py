@@ -281,7 +281,7 @@ class TaskStackEnv(gym.Env):
 
     # ------------------------------------------------------------------ scene
     def _move_obstacles(self, t: float) -> None:
-        if self.panel is None:
+        if self.panel is None or (t > 0.0 and not self.scene.moving):
             return
         centre, velocity = self.scene.panel_state(t)
         self.panel.set_pose(pin.SE3(self.scene.panel_rotation, centre))
@@ -424,8 +424,13 @@ class TaskStackEnv(gym.Env):
                 if worst.get(level, "optimal") == "optimal":
                     worst[level] = status
             self._time += self.control_dt
-            if self.meter is not None and not self._collision:
-                self._collision = self.meter.distance(self.robot.kinematics) <= 0.0
+            if self.avoid is not None and not self._collision:
+                # The state this control step started from (the QP updated the kinematics there; the joint
+                # mode has no QP). Pairs outside the influence distance cannot touch: the avoidance term's
+                # own rows suffice.
+                kin = self.robot.kinematics if self.switching is not None else self.robot.update(q, v)
+                _, d, _ = self.avoid.rates(kin)
+                self._collision = bool(d.size) and float(d.min()) <= 0.0
         self._move_obstacles(self._time)
         if self.panel is not None:
             self.world.sync_obstacles([self.panel])

@@ -18,6 +18,7 @@ Units: rad, rad/s, N·m; PyBullet's time step in s.
 
 from __future__ import annotations
 
+import math
 import os
 from typing import Sequence
 
@@ -104,6 +105,8 @@ class PyBulletWorld:
             p.resetJointState(self.body, j, value, 0.0, physicsClientId=cid)
             p.setJointMotorControl2(self.body, j, p.POSITION_CONTROL, targetPosition=value, force=1e3,
                                     physicsClientId=cid)
+        self._effort_high = np.asarray(robot.effort_limit, dtype=float)
+        self._effort_low = -self._effort_high
         self._markers: dict[int, int] = {}
         self._points: dict[str, int] = {}
 
@@ -124,10 +127,9 @@ class PyBulletWorld:
     def apply_torques(self, tau) -> None:
         """Joint torques (N·m) for the next physics steps, clipped to the URDF effort limits."""
         tau = np.asarray(tau, dtype=float)
-        if tau.shape != (self.robot.nv,) or not np.all(np.isfinite(tau)):
+        if tau.shape != (self.robot.nv,) or not math.isfinite(tau.sum()):  # the sum is finite iff every entry is
             raise InvalidParameterError(f"torques must be {self.robot.nv} finite values, got {tau}")
-        limit = self.robot.effort_limit
-        tau = np.clip(tau, -limit, limit)
+        tau = np.minimum(np.maximum(tau, self._effort_low), self._effort_high)  # runs every physics step
         self._p.setJointMotorControlArray(self.body, self.joint_indices, self._p.TORQUE_CONTROL,
                                           forces=tau.tolist(), physicsClientId=self.client)
 

@@ -300,6 +300,28 @@ def test_joint_action_mode_bypasses_the_qp_with_bounded_joint_targets():
         env.close()
 
 
+def test_joint_mode_has_no_avoidance_and_a_collision_ends_the_episode_with_the_penalty():
+    """Turning the base towards the panel with joint actions drives the arm through it (no QP, no avoidance rows);
+    the measured distance goes ≤ 0, the step reports the collision, terminates, and pays the penalty."""
+    env = _make("TaskStack/ReachGazeAvoid-v0", action_mode="joint")
+    try:
+        for seed in range(2):
+            obs, info = env.reset(seed=seed)
+            u = env.unwrapped
+            action = np.zeros(u.robot.nv, dtype=np.float32)
+            action[0] = np.sign(u.scene.goal[1] - u.start[1])
+            for _ in range(30):
+                obs, reward, terminated, truncated, info = env.step(action)
+                if terminated:
+                    break
+            assert terminated and info["collision"] and not info["is_success"]
+            assert info["min_distance_m"] <= 0.0
+            assert reward == pytest.approx(u.compute_reward(obs["achieved_goal"], obs["desired_goal"], info))
+            assert reward < -COLLISION_PENALTY
+    finally:
+        env.close()
+
+
 def test_switch_scores_select_the_phase_and_the_switch_is_logged():
     env = _make("TaskStack/ReachGazeAvoid-v0")
     try:
