@@ -53,15 +53,16 @@ names to slices); entries are clipped to ±10. ``achieved_goal`` is the hand pos
 **Reward** (:meth:`TaskStackEnv.compute_reward`, vectorized, HER-ready):
 dense ``−‖achieved − desired‖ (m) − GAZE_WEIGHT·gaze error (rad)`` or sparse
 ``−1`` until success, minus ``COLLISION_PENALTY`` in a step with a collision.
-Gaze error and collision come from ``info``, so relabelled goals get
-consistent rewards.
+Gaze error, hand speed and collision come from ``info``, so relabelled goals
+get consistent rewards.
 
 **Episodes** terminate on success (hand within ``distance_threshold`` of the
-goal and, with gaze, the gaze error below ``gaze_threshold_deg``) or on a
+goal and slower than ``success_speed``, and, with gaze, the gaze error below
+``gaze_threshold_deg``) or on a
 collision (robot–obstacle distance ≤ 0), and truncate at the registered
 ``max_episode_steps`` (50 steps = 5 s).
 
-**Info**: ``reach_error_m``, ``gaze_error_deg``, ``min_distance_m``,
+**Info**: ``reach_error_m``, ``hand_speed_m_s``, ``gaze_error_deg``, ``min_distance_m``,
 ``collision``, ``qp_status`` (per level, the worst status of the step),
 ``phase``, ``tracking_error_rad``, ``is_success``.
 
@@ -131,6 +132,8 @@ class TaskStackEnv(gym.Env):
         control_steps: Control steps per env step, default 2 (``dt`` = 0.1 s).
         distance_threshold: Success radius of the hand (m), default 0.02.
         gaze_threshold_deg: Success bound of the gaze error (deg), default 5.
+        success_speed: Success needs the hand slower than this (m/s), default 0.1: passing
+            through the goal at speed is not reaching it.
         blend_time: Blend time (s) of a phase switch, default 0.1.
         render_size: (width, height) of ``rgb_array`` frames, default (320, 240).
         solver: QP back-end of the stacks (:func:`taskstack.make_backend` names), default ``"daqp"``
@@ -148,7 +151,8 @@ class TaskStackEnv(gym.Env):
                  reward_type: str = "dense", action_mode: str = "references", control: str = "torque",
                  render_mode: str | None = None, physics_dt: float = 0.005, control_dt: float = 0.05,
                  control_steps: int = 2, distance_threshold: float = 0.02, gaze_threshold_deg: float = 5.0,
-                 blend_time: float = 0.1, render_size: tuple[int, int] = (320, 240), solver: str = "daqp"):
+                 blend_time: float = 0.1, render_size: tuple[int, int] = (320, 240), solver: str = "daqp",
+                 success_speed: float = 0.1):
         _check_choice("scenario", scenario, SCENARIOS)
         if robot not in ROBOT_SETUPS:
             raise ts.UnknownRobotError(robot, ROBOT_SETUPS, hint="robots with an environment setup")
@@ -157,7 +161,7 @@ class TaskStackEnv(gym.Env):
         _check_choice("action_mode", action_mode, ACTION_MODES)
         _check_choice("control", control, CONTROL_MODES)
         _check_choice("render_mode", render_mode, (None, *self.metadata["render_modes"]))
-        for name, value in (("physics_dt", physics_dt), ("control_dt", control_dt),
+        for name, value in (("physics_dt", physics_dt), ("control_dt", control_dt), ("success_speed", success_speed),
                             ("distance_threshold", distance_threshold), ("gaze_threshold_deg", gaze_threshold_deg)):
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {value!r}")
@@ -180,6 +184,7 @@ class TaskStackEnv(gym.Env):
         self.render_size = (int(render_size[0]), int(render_size[1]))
         self.distance_threshold = float(distance_threshold)
         self.gaze_threshold_deg = float(gaze_threshold_deg)
+        self.success_speed = float(success_speed)
         self.control_dt = float(control_dt)
         self.control_steps = int(control_steps)
         #: Simulated time of one env step (s).
@@ -317,8 +322,10 @@ class TaskStackEnv(gym.Env):
                "desired_goal": self.scene.goal.copy()}
         reach_err = float(np.linalg.norm(hand - self.scene.goal))
         gaze_deg = float(np.degrees(gaze_err))
-        success = reach_err < self.distance_threshold and gaze_deg < self.gaze_threshold_deg and not self._collision
-        info = {"reach_error_m": reach_err, "gaze_error_deg": gaze_deg,
+        speed = float(np.linalg.norm(hand_vel))
+        success = (reach_err < self.distance_threshold and speed < self.success_speed
+                   and gaze_deg < self.gaze_threshold_deg and not self._collision)
+        info = {"reach_error_m": reach_err, "hand_speed_m_s": speed, "gaze_error_deg": gaze_deg,
                 "min_distance_m": min(min_d, 1e3), "collision": bool(self._collision),
                 "qp_status": dict(self._last_status), "phase": self.phase,
                 "tracking_error_rad": self.execution.tracking_error(q), "is_success": bool(success)}
@@ -337,7 +344,9 @@ class TaskStackEnv(gym.Env):
         gaze_deg = self._info_values(info, "gaze_error_deg", d.shape)
         collision = self._info_values(info, "collision", d.shape)
         if self.reward_type == "sparse":
-            success = (d < self.distance_threshold) & (gaze_deg < self.gaze_threshold_deg) & (collision == 0)
+            speed = self._info_values(info, "hand_speed_m_s", d.shape)
+            success = ((d < self.distance_threshold) & (speed < self.success_speed)
+                       & (gaze_deg < self.gaze_threshold_deg) & (collision == 0))
             reward = -(~success).astype(float)
         else:
             reward = -d - GAZE_WEIGHT * np.radians(gaze_deg)

@@ -1,4 +1,17 @@
 """High-level policies (scripted state machines, Stable-Baselines3 agents) for the envs.
 
-Nothing here yet: the policies issue builds on the environments.
+* :mod:`policies.scripted` — :class:`~policies.scripted.ViaPointRouter` (reach reference around
+  spheres) and :class:`~policies.scripted.ScriptedPolicy`, the scripted baseline of the
+  ``TaskStack/*`` environments (references action mode; SB3-style ``predict``);
+* :mod:`policies.evaluation` — :func:`~policies.evaluation.evaluate_policy`: N seeded episodes of
+  any policy with an SB3-style ``predict`` → success rate, return, collisions, time to success
+  (JSON-safe dict); :class:`~policies.evaluation.RandomPolicy`. No torch needed;
+* :mod:`policies.sb3` — PPO and SAC + HER with documented defaults: ``make_vec_env``
+  (Monitor-wrapped, SubprocVecEnv for ``n_envs > 1``), ``build_model``, ``train`` (eval and
+  checkpoint callbacks, CSV/TensorBoard logs, ``config.json``), ``load_model``. Needs
+  stable-baselines3 and torch (``pip install -e ".[rl]"``).
+
+CLIs: ``scripts/train.py`` and ``scripts/evaluate.py``; RL Zoo hyperparameters in ``hyperparams/``.
+Layering: ``policies`` imports ``envs`` and ``taskstack``, never the reverse; importing this package
+imports neither torch nor SB3.
 """

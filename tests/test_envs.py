@@ -227,8 +227,11 @@ def test_compute_reward_is_vectorized_and_matches_step(env_id, reward_type):
             assert reward == pytest.approx(-info["reach_error_m"] - gaze_term)
         else:
             assert reward == -1.0  # one step does not reach the goal
-            gaze_ok = info["gaze_error_deg"] < u.gaze_threshold_deg
-            assert batch[1] == (0.0 if gaze_ok else -1.0)
+            # A relabelled goal at the hand counts as reached only if the hand is also slow and the gaze on target.
+            settled = info["gaze_error_deg"] < u.gaze_threshold_deg and info["hand_speed_m_s"] < u.success_speed
+            assert batch[1] == (0.0 if settled else -1.0)
+            slow = dict(info, hand_speed_m_s=0.0, gaze_error_deg=0.0)
+            assert u.compute_reward(obs["desired_goal"], obs["desired_goal"], slow) == 0.0
     finally:
         env.close()
 
@@ -259,6 +262,7 @@ def test_sending_the_goal_as_reference_reaches_it_with_good_tracking():
                 break
         assert terminated and info["is_success"] and not info["collision"]
         assert info["reach_error_m"] < env.unwrapped.distance_threshold
+        assert info["hand_speed_m_s"] < env.unwrapped.success_speed  # reached, not passing through
         assert worst < TRACKING_BOUND_RAD
         assert set(info["qp_status"].values()) == {"optimal"}
     finally:

@@ -1,0 +1,184 @@
+"""Seeded evaluation of any high-level policy on the TaskStack environments.
+
+:func:`evaluate_policy` runs ``n_episodes`` episodes, episode ``i`` from
+``env.reset(seed=seed + i)``, so every policy evaluated with the same
+``seed`` meets the same scenes (goals, inspection points, panels) and the
+numbers are comparable across policies. A *policy* is anything with the
+Stable-Baselines3 ``predict(obs, state, episode_start, deterministic) ->
+(action, state)`` signature on one (unbatched) Dict observation: SB3 models
+(``MultiInputPolicy``), :class:`policies.scripted.ScriptedPolicy` and
+:class:`RandomPolicy`. A ``reset()`` method, if the policy has one, is
+called at every episode start.
+
+The summary is a JSON-safe dict (plain floats/ints/bools/lists, ``None``
+instead of NaN); see :func:`evaluate_policy` for its keys.
+
+This module needs neither torch nor Stable-Baselines3.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+#: Namespace of the registered ids; :func:`resolve_env_id` prefixes short ids with it.
+NAMESPACE = "TaskStack"
+
+
+def resolve_env_id(env_id: str) -> str:
+    """Full registered id of ``env_id``: ``"ReachGazeAvoid-v0"`` → ``"TaskStack/ReachGazeAvoid-v0"``.
+
+    Ids that already contain a ``/`` (or a ``:`` module prefix) are returned unchanged.
+    """
+    env_id = str(env_id)
+    if "/" in env_id or ":" in env_id:
+        return env_id
+    return f"{NAMESPACE}/{env_id}"
+
+
+def make_env(env_id: str, env_kwargs: dict | None = None) -> gym.Env:
+    """``gym.make`` of a (short or full) TaskStack id after ``import envs`` (which registers the ids)."""
+    import envs  # noqa: F401  (registers the TaskStack/* ids)
+
+    return gym.make(resolve_env_id(env_id), **dict(env_kwargs or {}))
+
+
+class RandomPolicy:
+    """Uniformly random actions from the env's action space, with its own seeded generator.
+
+    The lower bound of what a policy should achieve; reproducible (the generator is
+    re-seeded by :meth:`reset_rng`, not by the per-episode :meth:`reset`).
+
+    Args:
+        env: The environment (wrapped or not) whose ``action_space`` (a bounded ``Box``) is sampled.
+        seed: Seed of the generator.
+    """
+
+    def __init__(self, env: gym.Env, seed: int | None = 0):
+        space = env.action_space
+        if not isinstance(space, gym.spaces.Box) or not (np.all(np.isfinite(space.low))
+                                                          and np.all(np.isfinite(space.high))):
+            raise ValueError(f"RandomPolicy needs a bounded Box action space, got {space}")
+        self.low = np.asarray(space.low, dtype=np.float64)
+        self.high = np.asarray(space.high, dtype=np.float64)
+        self.dtype = space.dtype
+        self.seed = seed
+        self.reset_rng()
+
+    def reset_rng(self) -> None:
+        """Restart the generator from :attr:`seed`."""
+        self.rng = np.random.default_rng(self.seed)
+
+    def reset(self) -> None:
+        """Episode start: nothing to reset (the generator runs on)."""
+
+    def __call__(self, obs) -> np.ndarray:
+        return self.rng.uniform(self.low, self.high).astype(self.dtype)
+
+    def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
+        """SB3-style ``predict``; ``deterministic`` is ignored (the policy is random by definition)."""
+        return self(obs), state
+
+
+def _float(x) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _stat(values, fn) -> float | None:
+    return _float(fn(values)) if len(values) else None
+
+
+def evaluate_policy(policy, env_id: str, n_episodes: int = 50, seed: int = 1000, env_kwargs: dict | None = None,
+                    deterministic: bool = True, progress: bool = False, env: gym.Env | None = None) -> dict[str, Any]:
+    """Run ``n_episodes`` seeded episodes of ``policy`` and summarize them.
+
+    Args:
+        policy: An object with SB3-style ``predict(obs, state, episode_start, deterministic)``
+            on a single Dict observation (an SB3 model, ``ScriptedPolicy``, :class:`RandomPolicy`).
+        env_id: Registered id, short (``"ReachGazeAvoid-v0"``) or full (``"TaskStack/ReachGazeAvoid-v0"``).
+        n_episodes: Number of episodes (>= 1).
+        seed: Episode ``i`` starts from ``env.reset(seed=seed + i)``.
+        env_kwargs: Keyword arguments of ``gym.make`` (``action_mode``, ``reward_type``, ``mode``, ...).
+        deterministic: Passed to ``predict`` (SB3 models: the mean action).
+        progress: Show a tqdm bar over the episodes.
+        env: Use this environment (not closed) instead of making one from ``env_id``/``env_kwargs``;
+            it must have the registered time limit (``gym.make`` adds it).
+
+    Returns:
+        A JSON-safe dict: ``env_id``, ``env_kwargs``, ``n_episodes``, ``seed``, ``deterministic``,
+        ``success_rate``, ``mean_return``, ``std_return``, ``collisions`` (episodes with a collision),
+        ``collision_rate``, ``mean_time_to_success_s`` / ``median_time_to_success_s`` (simulated time
+        to success, steps × ``env.unwrapped.dt``, over the successful episodes; ``None`` if there are
+        none), ``mean_episode_steps``, ``mean_final_reach_error_m``, ``wall_time_s``, and per-episode
+        lists ``episode_success``, ``episode_return``, ``episode_steps``, ``episode_collision``,
+        ``episode_seed``.
+    """
+    if int(n_episodes) != n_episodes or n_episodes < 1:
+        raise ValueError(f"n_episodes must be a positive integer, got {n_episodes!r}")
+    env_id = resolve_env_id(env_id)
+    own_env = env is None
+    if own_env:
+        env = make_env(env_id, env_kwargs)
+    dt = float(env.unwrapped.dt)
+    successes, returns, steps, collisions, final_errors, seeds = [], [], [], [], [], []
+    t0 = time.perf_counter()
+    episodes = range(int(n_episodes))
+    if progress:
+        from tqdm.auto import tqdm
+
+        episodes = tqdm(episodes, desc=f"evaluate {env_id}", unit="ep")
+    try:
+        for i in episodes:
+            ep_seed = int(seed) + i
+            obs, info = env.reset(seed=ep_seed)
+            if hasattr(policy, "reset"):
+                policy.reset()
+            state, ret, n, collided = None, 0.0, 0, False
+            done = False
+            while not done:
+                action, state = policy.predict(obs, state=state, episode_start=np.array([n == 0]),
+                                               deterministic=deterministic)
+                obs, reward, terminated, truncated, info = env.step(action)
+                ret += float(reward)
+                n += 1
+                collided = collided or bool(info.get("collision", False))
+                done = terminated or truncated
+            successes.append(bool(info.get("is_success", False)))
+            returns.append(ret)
+            steps.append(n)
+            collisions.append(collided)
+            final_errors.append(float(info.get("reach_error_m", math.nan)))
+            seeds.append(ep_seed)
+    finally:
+        if own_env:
+            env.close()
+    success_times = [s * dt for s, ok in zip(steps, successes) if ok]
+    n_coll = int(sum(collisions))
+    return {
+        "env_id": env_id,
+        "env_kwargs": dict(env_kwargs or {}),
+        "n_episodes": int(n_episodes),
+        "seed": int(seed),
+        "deterministic": bool(deterministic),
+        "success_rate": float(np.mean(successes)),
+        "mean_return": _float(np.mean(returns)),
+        "std_return": _float(np.std(returns)),
+        "collisions": n_coll,
+        "collision_rate": n_coll / int(n_episodes),
+        "mean_time_to_success_s": _stat(success_times, np.mean),
+        "median_time_to_success_s": _stat(success_times, np.median),
+        "mean_episode_steps": float(np.mean(steps)),
+        "mean_final_reach_error_m": _stat([e for e in final_errors if math.isfinite(e)], np.mean),
+        "step_dt_s": dt,
+        "wall_time_s": time.perf_counter() - t0,
+        "episode_success": successes,
+        "episode_return": [_float(r) for r in returns],
+        "episode_steps": steps,
+        "episode_collision": collisions,
+        "episode_seed": seeds,
+    }
