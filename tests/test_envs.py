@@ -43,19 +43,29 @@ def _goal_action(env, point) -> np.ndarray:
 @pytest.mark.parametrize("action_mode", ["references", "joint"])
 @pytest.mark.parametrize("env_id", IDS)
 def test_gymnasium_and_sb3_env_checkers_pass(env_id, action_mode):
-    """Both checkers (spaces, seeding, determinism of reset, GoalEnv reward consistency). The render check
-    would open the GUI in human mode; rgb_array rendering has its own test."""
+    """Both checkers (spaces, seeding, determinism of reset, GoalEnv reward consistency) and the render check
+    in rgb_array mode. Gymnasium's own render check would also make a ``human`` env (a GUI), so its rgb_array
+    part (the passive render checker) is called directly."""
     from gymnasium.utils.env_checker import check_env
+    from gymnasium.utils.passive_env_checker import env_render_passive_checker
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-    env = _make(env_id, action_mode=action_mode)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error", category=UserWarning)  # the checkers' complaints fail the test
-            check_env(env.unwrapped, skip_render_check=True)
-            sb3_check_env(env.unwrapped, warn=True, skip_render_check=True)
-    finally:
-        env.close()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", category=UserWarning)  # the checkers' complaints fail the test
+        for check in ("gymnasium", "render", "sb3"):  # one env each: the checkers close what they check
+            env = _make(env_id, action_mode=action_mode, render_mode="rgb_array")
+            try:
+                if check == "gymnasium":
+                    check_env(env.unwrapped, skip_render_check=True)
+                elif check == "render":
+                    env.unwrapped.reset(seed=0)
+                    env_render_passive_checker(env.unwrapped)
+                else:
+                    # SB3 2.x's render check calls env.close() and then keeps using the env (its NaN check);
+                    # its render part, env.render() in the current mode, is the "render" round above.
+                    sb3_check_env(env.unwrapped, warn=True, skip_render_check=True)
+            finally:
+                env.close()
 
 
 @pytest.mark.parametrize("env_id", IDS)
