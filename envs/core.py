@@ -93,9 +93,13 @@ STACK_MODES = ("strict", "soft")
 GAZE_OFFSET = 0.10
 #: Largest joint-target change (rad) per env step of the joint action.
 JOINT_STEP = 0.15
-#: Dense-reward weight of the gaze error (per rad) and penalty of a step with a collision.
+#: Dense-reward weight of the gaze error (per rad).
 GAZE_WEIGHT = 0.1
-COLLISION_PENALTY = 1.0
+#: Penalty of the step that ends an episode by a collision. It must exceed what staying alive can cost,
+#: or an agent learns to end its episodes on the panel (SAC did, in 3 steps, with a penalty of 1):
+#: a dense step costs at most ~1.5 (1.2 m to the goal + 0.1 π for the gaze), so the discounted cost of
+#: the rest of an episode is below 1.5 / (1 − γ) = 75 for γ ≤ 0.98, and below 75 undiscounted (50 steps).
+COLLISION_PENALTY = 100.0
 #: Weight of the posture task inside the last level (relative to that level's task).
 POSTURE_WEIGHT = 1e-6
 #: Smallest robot–obstacle distance (m) at the start configuration (scenes closer are redrawn).

@@ -10,6 +10,10 @@ seeds 1000…1049, disjoint from training and from the trainer's eval seeds):
   evaluated with the env kwargs of its ``config.json``, so a joint-mode run is evaluated in the
   joint mode).
 
+All rows are evaluated with the same reward (``--reward-type``, default dense), whatever an agent
+trained on: the reward does not change the dynamics or the success test, and the mean returns
+are then comparable.
+
 Writes ``DIR/results.json`` (every evaluation, :func:`policies.evaluation.evaluate_policy`),
 ``DIR/results.md`` (the table) and ``DIR/learning_curves.png`` (success rate of the periodic
 evaluations against env steps, one line per run, with the scripted and random levels).
@@ -57,24 +61,25 @@ def learning_curve(run_dir: Path) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def evaluate_all(env_id: str, runs: list[tuple[str, Path]], episodes: int, seed: int, model_file: str,
-                 progress: bool) -> list[dict]:
-    """One evaluation per row of the table (random ×2, scripted, each run)."""
+                 progress: bool, reward_type: str = "dense") -> list[dict]:
+    """One evaluation per row of the table (random ×2, scripted, each run), all with ``reward_type``."""
     from policies.evaluation import RandomPolicy, evaluate_policy, make_env
     from policies.scripted import ScriptedPolicy
 
     rows = []
     for mode in ("references", "joint"):
-        env = make_env(env_id, {"action_mode": mode})
+        kwargs = {"action_mode": mode, "reward_type": reward_type}
+        env = make_env(env_id, kwargs)
         try:
-            summary = evaluate_policy(RandomPolicy(env, seed=0), env_id, episodes, seed, {"action_mode": mode},
-                                      env=env, progress=progress)
+            summary = evaluate_policy(RandomPolicy(env, seed=0), env_id, episodes, seed, kwargs, env=env,
+                                      progress=progress)
         finally:
             env.close()
         rows.append(dict(summary, name=f"random ({mode})", policy="random", action_mode=mode, train_steps=0))
-    env = make_env(env_id, {"action_mode": "references"})
+    kwargs = {"action_mode": "references", "reward_type": reward_type}
+    env = make_env(env_id, kwargs)
     try:
-        summary = evaluate_policy(ScriptedPolicy(env), env_id, episodes, seed, {"action_mode": "references"},
-                                  env=env, progress=progress)
+        summary = evaluate_policy(ScriptedPolicy(env), env_id, episodes, seed, kwargs, env=env, progress=progress)
     finally:
         env.close()
     rows.append(dict(summary, name="scripted", policy="scripted", action_mode="references", train_steps=0))
@@ -86,7 +91,7 @@ def evaluate_all(env_id: str, runs: list[tuple[str, Path]], episodes: int, seed:
         model_path = folder / f"{model_file}_model.zip"
         if not model_path.is_file():
             raise SystemExit(f"{model_path} does not exist (is the run finished?)")
-        kwargs = dict(cfg.get("env_kwargs") or {})
+        kwargs = dict(cfg.get("env_kwargs") or {}, reward_type=reward_type)
         env = make_env(cfg["env_id"], kwargs)
         try:
             model = load_model(model_path)
@@ -94,6 +99,7 @@ def evaluate_all(env_id: str, runs: list[tuple[str, Path]], episodes: int, seed:
         finally:
             env.close()
         rows.append(dict(summary, name=name, policy=cfg["algo"], action_mode=kwargs.get("action_mode", "references"),
+                         train_reward_type=(cfg.get("env_kwargs") or {}).get("reward_type", "dense"),
                          train_steps=int(cfg.get("num_timesteps", cfg.get("total_timesteps", 0))),
                          train_wall_time_s=cfg.get("wall_time_s"), model=str(model_path)))
     return rows
@@ -101,12 +107,13 @@ def evaluate_all(env_id: str, runs: list[tuple[str, Path]], episodes: int, seed:
 
 def markdown_table(rows: list[dict]) -> str:
     """The README table: one line per policy."""
-    head = ("| policy | action mode | training env steps | success rate | mean return | collisions "
+    head = ("| policy | action mode | training env steps (reward) | success rate | mean return (dense) | collisions "
             "| mean time to success (s) |\n|---|---|---|---|---|---|---|")
     lines = [head]
     for r in rows:
         t = r["mean_time_to_success_s"]
-        lines.append(f"| {r['name']} | {r['action_mode']} | {r['train_steps']:,} | {r['success_rate']:.2f} "
+        trained = f"{r['train_steps']:,} ({r['train_reward_type']})" if r.get("train_reward_type") else "—"
+        lines.append(f"| {r['name']} | {r['action_mode']} | {trained} | {r['success_rate']:.2f} "
                      f"| {r['mean_return']:.2f} | {r['collisions']} / {r['n_episodes']} "
                      f"| {'—' if t is None else f'{t:.2f}'} |")
     return "\n".join(lines) + "\n"
@@ -149,6 +156,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--run", type=_run_arg, action="append", default=[], help="NAME=DIR of a scripts/train.py run")
     parser.add_argument("--model-file", choices=["best", "final"], default="best", help="which model of each run")
     parser.add_argument("--out", type=Path, required=True, help="output directory")
+    parser.add_argument("--reward-type", choices=["dense", "sparse"], default="dense",
+                        help="reward of the evaluation envs (every row; agents may have trained on the other one): "
+                             "the mean-return column is then comparable across rows")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = parser.parse_args(argv)
     if args.episodes < 1:
@@ -160,7 +170,8 @@ def main(argv: list[str] | None = None) -> dict:
     env_id = resolve_env_id(args.env)
     args.out.mkdir(parents=True, exist_ok=True)
     tic = time.perf_counter()
-    rows = evaluate_all(env_id, args.run, args.episodes, args.seed, args.model_file, not args.no_progress)
+    rows = evaluate_all(env_id, args.run, args.episodes, args.seed, args.model_file, not args.no_progress,
+                        args.reward_type)
     table = markdown_table(rows)
     report = {"env_id": env_id, "episodes": args.episodes, "seed": args.seed, "rows": rows,
               "wall_time_s": time.perf_counter() - tic}
