@@ -93,12 +93,14 @@ STACK_MODES = ("strict", "soft")
 GAZE_OFFSET = 0.10
 #: Largest joint-target change (rad) per env step of the joint action.
 JOINT_STEP = 0.15
-#: Dense-reward weight of the gaze error (per rad).
-GAZE_WEIGHT = 0.1
+#: Dense-reward weight of the gaze error (m per rad): 5° of gaze error costs like 8.7 cm of reach error.
+#: (With 0.1 a SAC agent near the goal left the gaze target offsets wherever they were: 5° cost 9 mm.)
+GAZE_WEIGHT = 1.0
 #: Penalty of the step that ends an episode by a collision. It must exceed what staying alive can cost,
 #: or an agent learns to end its episodes on the panel (SAC did, in 3 steps, with a penalty of 1):
-#: a dense step costs at most ~1.5 (1.2 m to the goal + 0.1 π for the gaze), so the discounted cost of
-#: the rest of an episode is below 1.5 / (1 − γ) = 75 for γ ≤ 0.98, and below 75 undiscounted (50 steps).
+#: a dense step costs at most ~1.4 in practice (< 1.2 m to the goal, gaze errors of a few tenths of a rad;
+#: π at worst), so the discounted rest of an episode is below 1.4 / (1 − γ) = 70 for γ ≤ 0.98 (50 steps:
+#: below 70 undiscounted too).
 COLLISION_PENALTY = 100.0
 #: Weight of the posture task inside the last level (relative to that level's task).
 POSTURE_WEIGHT = 1e-6
