@@ -25,7 +25,9 @@ position motors instead.
 **Action** (``action_mode="references"``, the default): a flat
 ``Box(-1, 1)`` of
 
-* 3 — the reach reference, scaled into the workspace box (m, world);
+* 3 — the reach reference, scaled into the workspace box (m, world), or with
+  ``reference="goal_offset"`` an offset of ±``REFERENCE_OFFSET`` = 0.4 m per axis
+  from the goal (clipped to the box);
 * 3 — gaze scenarios: the gaze target's offset from the inspection point,
   ``±GAZE_OFFSET`` (m) per axis;
 * P — gaze scenarios: one switch score per phase; the phase with the highest
@@ -85,6 +87,10 @@ from .tracking import CONTROL_MODES, JointTargetController, TrackedExecution
 from .world import PyBulletWorld
 
 ACTION_MODES = ("references", "joint")
+#: Where the references action puts the reach reference: anywhere in the workspace box, or at a
+#: bounded offset (±REFERENCE_OFFSET m per axis) from the goal (zero action: the goal itself).
+REFERENCES = ("workspace", "goal_offset")
+REFERENCE_OFFSET = 0.4
 #: Observation entries are clipped to ±OBSERVATION_BOUND (m, m/s, rad, rad/s; reached only by a blown-up simulation).
 OBSERVATION_BOUND = 10.0
 REWARD_TYPES = ("dense", "sparse")
@@ -140,6 +146,9 @@ class TaskStackEnv(gym.Env):
         gaze_threshold_deg: Success bound of the gaze error (deg), default 5.
         success_speed: Success needs the hand slower than this (m/s), default 0.1: passing
             through the goal at speed is not reaching it.
+        reference: ``"workspace"`` (default): the action's first 3 entries scale into the
+            workspace box; ``"goal_offset"``: they are an offset of ±``REFERENCE_OFFSET`` m per
+            axis from the goal (clipped to the box), so that the zero action aims at the goal.
         blend_time: Blend time (s) of a phase switch, default 0.1.
         render_size: (width, height) of ``rgb_array`` frames, default (320, 240).
         solver: QP back-end of the stacks (:func:`taskstack.make_backend` names), default ``"daqp"``
@@ -158,13 +167,14 @@ class TaskStackEnv(gym.Env):
                  render_mode: str | None = None, physics_dt: float = 0.005, control_dt: float = 0.05,
                  control_steps: int = 2, distance_threshold: float = 0.02, gaze_threshold_deg: float = 5.0,
                  blend_time: float = 0.1, render_size: tuple[int, int] = (320, 240), solver: str = "daqp",
-                 success_speed: float = 0.1):
+                 success_speed: float = 0.1, reference: str = "workspace"):
         _check_choice("scenario", scenario, SCENARIOS)
         if robot not in ROBOT_SETUPS:
             raise ts.UnknownRobotError(robot, ROBOT_SETUPS, hint="robots with an environment setup")
         _check_choice("mode", mode, STACK_MODES)
         _check_choice("reward_type", reward_type, REWARD_TYPES)
         _check_choice("action_mode", action_mode, ACTION_MODES)
+        _check_choice("reference", reference, REFERENCES)
         _check_choice("control", control, CONTROL_MODES)
         _check_choice("render_mode", render_mode, (None, *self.metadata["render_modes"]))
         for name, value in (("physics_dt", physics_dt), ("control_dt", control_dt), ("success_speed", success_speed),
@@ -186,6 +196,7 @@ class TaskStackEnv(gym.Env):
         self.mode = mode
         self.reward_type = reward_type
         self.action_mode = action_mode
+        self.reference = reference
         self.render_mode = render_mode
         self.render_size = (int(render_size[0]), int(render_size[1]))
         self.distance_threshold = float(distance_threshold)
@@ -414,7 +425,10 @@ class TaskStackEnv(gym.Env):
             target = np.clip(self._controller.target + JOINT_STEP * action, lo, hi)
             self._controller.set_target(target)
             return
-        self.reach.set_target(self.low + 0.5 * (action[:3] + 1.0) * (self.high - self.low))
+        if self.reference == "goal_offset":
+            self.reach.set_target(np.clip(self.scene.goal + REFERENCE_OFFSET * action[:3], self.low, self.high))
+        else:
+            self.reach.set_target(self.low + 0.5 * (action[:3] + 1.0) * (self.high - self.low))
         if self.gaze is not None:
             self.gaze.set_gaze_target(self.scene.inspect + GAZE_OFFSET * action[3:6])
             scores = action[6:]

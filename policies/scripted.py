@@ -168,6 +168,7 @@ class ScriptedPolicy:
         if u.action_mode != "references":
             raise ValueError(f"the scripted policy drives the 'references' action mode, not {u.action_mode!r}")
         self.low, self.high = u.low.copy(), u.high.copy()
+        self.reference_mode = getattr(u, "reference", "workspace")
         self.layout = dict(u.observation_layout)
         self.phases = tuple(u.phases)
         self.action_dim = int(u.action_space.shape[0])
@@ -230,7 +231,12 @@ class ScriptedPolicy:
         """The env action (float32, in [-1, 1]) for one observation."""
         ref = self.reference(obs)
         action = -np.ones(self.action_dim)
-        action[:3] = np.clip(2.0 * (ref - self.low) / (self.high - self.low) - 1.0, -1.0, 1.0)
+        if self.reference_mode == "goal_offset":
+            from envs.core import REFERENCE_OFFSET
+
+            action[:3] = np.clip((ref - np.asarray(obs["desired_goal"])) / REFERENCE_OFFSET, -1.0, 1.0)
+        else:
+            action[:3] = np.clip(2.0 * (ref - self.low) / (self.high - self.low) - 1.0, -1.0, 1.0)
         if self.has_gaze:
             action[3:6] = 0.0
             near = np.linalg.norm(obs["observation"][self.layout["hand_position"]] - obs["desired_goal"])

@@ -96,6 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reward-type", choices=["dense", "sparse"], default=None,
                    help="env reward (None: the env default, dense)")
     p.add_argument("--stack-mode", choices=["strict", "soft"], default=None, help="task-stack mode (env 'mode')")
+    p.add_argument("--reference", choices=["workspace", "goal_offset"], default=None,
+                   help="how the references action's first 3 entries place the reach reference (env 'reference')")
     p.add_argument("--eval-freq", type=int, default=10_000, help="evaluate every N env steps (<= 0: never)")
     p.add_argument("--eval-episodes", type=int, default=20, help="episodes per evaluation")
     p.add_argument("--checkpoint-freq", type=int, default=50_000, help="checkpoint every N env steps (<= 0: never)")
@@ -122,6 +124,8 @@ def main(argv: list[str] | None = None) -> int:
         env_kwargs["reward_type"] = args.reward_type
     if args.stack_mode is not None:
         env_kwargs["mode"] = args.stack_mode
+    if args.reference is not None:
+        env_kwargs["reference"] = args.reference
     out = args.out or f"runs/{args.algo}_{env_id.split('/')[-1]}_s{args.seed}"
     formats = ["csv"] if args.quiet else ["stdout", "csv"]
     if not args.no_tensorboard:

@@ -155,6 +155,7 @@ def test_bad_actions_raise_and_out_of_range_actions_are_clipped(env_id):
     ({"render_mode": "ansi"}, "rgb_array"),
     ({"control_dt": 0.0123}, "multiple"),
     ({"control_steps": 0}, "control_steps"),
+    ({"reference": "relative"}, "goal_offset"),
 ])
 def test_bad_keyword_arguments_name_the_valid_choices(kwargs, match):
     import taskstack as ts
@@ -349,6 +350,46 @@ def test_switch_scores_select_the_phase_and_the_switch_is_logged():
         assert [(e.source, e.target) for e in u.switching.events] == [(u.phases[0], u.phases[2])]
         layout = u.observation_layout["phase"]
         np.testing.assert_array_equal(obs["observation"][layout], [0.0, 0.0, 1.0])
+    finally:
+        env.close()
+
+
+def test_goal_offset_references_aim_at_the_goal_with_the_zero_action_and_stay_in_the_box():
+    from envs.core import REFERENCE_OFFSET
+
+    env = _make("TaskStack/ReachGazeAvoid-v0", reference="goal_offset")
+    try:
+        obs, _ = env.reset(seed=0)
+        u = env.unwrapped
+        action = np.zeros(env.action_space.shape, dtype=np.float32)
+        action[6] = 1.0
+        env.step(action)
+        np.testing.assert_allclose(u.reach.reference[0][0], obs["desired_goal"])
+        action[:3] = [0.5, -0.25, 0.0]
+        env.step(action)
+        np.testing.assert_allclose(u.reach.reference[0][0], obs["desired_goal"] + REFERENCE_OFFSET * action[:3],
+                                   atol=1e-6)
+        action[:3] = [1.0, 1.0, 1.0]
+        env.step(action)
+        np.testing.assert_allclose(u.reach.reference[0][0], np.minimum(obs["desired_goal"] + REFERENCE_OFFSET, u.high))
+    finally:
+        env.close()
+
+
+def test_the_scripted_policy_drives_the_goal_offset_references_too():
+    from policies.scripted import ScriptedPolicy
+
+    env = _make("TaskStack/ReachGazeAvoid-v0", reference="goal_offset")
+    policy = ScriptedPolicy(env)
+    try:
+        for seed in range(2):
+            obs, _ = env.reset(seed=seed)
+            policy.reset()
+            for _ in range(50):
+                obs, reward, terminated, truncated, info = env.step(policy(obs))
+                if terminated or truncated:
+                    break
+            assert info["is_success"] and policy.switches >= 2
     finally:
         env.close()
 
