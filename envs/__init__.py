@@ -16,8 +16,10 @@ Pinocchio models and URDFs are loaded only by ``make``.
 
 Keyword arguments of ``gym.make`` (all ids): ``robot`` ("panda", "ur5"),
 ``mode`` ("strict", "soft"), ``reward_type`` ("dense", "sparse"),
-``action_mode`` ("references", "joint"), ``control`` ("torque", "position"),
-``render_mode``, and the rates ``physics_dt``, ``control_dt``, ``control_steps``.
+``action_mode`` ("references", "joint"), ``reference`` ("workspace", "goal_offset"),
+``control`` ("torque", "position"), ``render_mode``, the rates ``physics_dt``,
+``control_dt``, ``control_steps``, and the success tolerances ``distance_threshold``,
+``gaze_threshold_deg``, ``success_speed`` (see :class:`envs.core.TaskStackEnv`).
 """
 
 import gymnasium as _gym
