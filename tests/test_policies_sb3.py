@@ -215,14 +215,15 @@ def test_default_hyperparams_and_overrides():
     from stable_baselines3 import HerReplayBuffer
     from stable_baselines3.common.buffers import DictReplayBuffer
 
-    from policies.sb3 import PPO_ROLLOUT, _resolve_hyperparams
+    from policies.sb3 import PPO_ROLLOUT, SAC_DEFAULTS, _resolve_hyperparams
 
     ppo = _resolve_hyperparams("ppo", {}, n_envs=2)
     assert ppo["policy"] == "MultiInputPolicy" and ppo["n_steps"] * 2 == PPO_ROLLOUT  # same update for any n_envs
     sac = _resolve_hyperparams("sac", {"replay_buffer_kwargs": "dict(n_sampled_goal=2)"})
     assert sac["replay_buffer_class"] is HerReplayBuffer
     assert sac["replay_buffer_kwargs"] == {"n_sampled_goal": 2, "goal_selection_strategy": "future"}
-    assert sac["gamma"] == 0.95 and sac["batch_size"] == 256 and sac["policy_kwargs"] == {"net_arch": [256, 256]}
+    for key in ("gamma", "batch_size", "policy_kwargs", "train_freq", "gradient_steps"):  # not overridden: defaults
+        assert sac[key] == SAC_DEFAULTS[key], key
     plain = _resolve_hyperparams("sac", {"replay_buffer_class": "DictReplayBuffer"})
     assert plain["replay_buffer_class"] is DictReplayBuffer and "replay_buffer_kwargs" not in plain
     assert "replay_buffer_kwargs" not in _resolve_hyperparams("sac", {"replay_buffer_class": None})
