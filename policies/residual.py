@@ -1,0 +1,95 @@
+"""Residual high-level policy: an RL agent learns a bounded correction of the scripted policy.
+
+Residual policy learning (Silver et al. 2018; Johannink et al. 2019): the executed action is
+
+    a_env = clip(a_scripted(obs) + s ⊙ a_agent, −1, 1)
+
+with ``a_agent ∈ [−1, 1]`` the agent's action and ``s`` a per-entry scale
+(:data:`RESIDUAL_SCALE`): ±0.3 on the reach reference, ±0.5 on the gaze-target offset and
+±2 on the switch scores (enough to overrule the scripted phase choice, whose scores are ±1).
+With ``a_agent = 0`` it *is* the scripted policy (:class:`policies.scripted.ScriptedPolicy`),
+so the agent starts from the baseline and can only be judged on what it adds (time to success).
+
+Registered ids (on ``import policies.residual``, or with the module prefix
+``gym.make("policies.residual:TaskStackResidual/ReachGazeAvoid-v0")``, which imports it):
+``TaskStackResidual/ReachGazeAvoid-v0`` and ``TaskStackResidual/ReachGazeAvoidMoving-v0``, the
+TaskStack envs (references action mode, same keyword arguments) wrapped in
+:class:`ResidualScriptedEnv`. Episodes, rewards and ``info`` are the wrapped env's.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+
+from .scripted import ScriptedPolicy
+
+#: Scale of the agent's correction per action block: reference (3), gaze offset (3), switch scores (rest).
+RESIDUAL_SCALE = {"reference": 0.3, "gaze": 0.5, "scores": 2.0}
+
+
+class ResidualScriptedEnv(gym.Wrapper):
+    """A TaskStack env whose action is a correction added to the scripted policy's action.
+
+    Args:
+        env: A ``TaskStack/*`` env in the references action mode (made by ``gym.make``).
+        scale: Per-block scales (see :data:`RESIDUAL_SCALE`).
+
+    Raises:
+        ValueError: an env in the joint action mode (the scripted policy does not drive it).
+    """
+
+    def __init__(self, env: gym.Env, scale: dict | None = None):
+        super().__init__(env)
+        self.policy = ScriptedPolicy(env)
+        s = dict(RESIDUAL_SCALE, **(scale or {}))
+        n = env.action_space.shape[0]
+        self.scale = np.full(n, s["scores"])
+        self.scale[:3] = s["reference"]
+        self.scale[3:6] = s["gaze"]
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (n,), np.float32)
+        self._obs = None
+
+    def reset(self, **kwargs):
+        """Reset the env and the scripted policy's state machine."""
+        obs, info = self.env.reset(**kwargs)
+        self.policy.reset()
+        self._obs = obs
+        return obs, info
+
+    def step(self, action):
+        """Apply ``clip(scripted(obs) + scale · action, −1, 1)``; bad actions raise as in the env."""
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != self.action_space.shape:
+            raise ValueError(f"action must have shape {self.action_space.shape}, got {action.shape}")
+        if not np.all(np.isfinite(action)):
+            raise ValueError(f"action must be finite, got {action}")
+        base = self.policy(self._obs).astype(np.float64)
+        executed = np.clip(base + self.scale * np.clip(action, -1.0, 1.0), -1.0, 1.0).astype(np.float32)
+        obs, reward, terminated, truncated, info = self.env.step(executed)
+        self._obs = obs
+        return obs, reward, terminated, truncated, info
+
+    def compute_reward(self, achieved_goal, desired_goal, info):
+        """The wrapped env's (HER relabels through it)."""
+        return self.env.unwrapped.compute_reward(achieved_goal, desired_goal, info)
+
+
+def make_residual_env(scenario_id: str = "TaskStack/ReachGazeAvoid-v0", **kwargs) -> ResidualScriptedEnv:
+    """``gym.make(scenario_id, **kwargs)`` wrapped in :class:`ResidualScriptedEnv` (registry entry point)."""
+    import envs  # noqa: F401  (registers the TaskStack ids)
+
+    if kwargs.get("action_mode", "references") != "references":
+        raise ValueError("the residual policy corrects the scripted one: action_mode must be 'references'")
+    return ResidualScriptedEnv(gym.make(scenario_id, **kwargs).env)  # the outer TimeLimit is re-added below
+
+
+RESIDUAL_IDS = {
+    "TaskStackResidual/ReachGazeAvoid-v0": "TaskStack/ReachGazeAvoid-v0",
+    "TaskStackResidual/ReachGazeAvoidMoving-v0": "TaskStack/ReachGazeAvoidMoving-v0",
+}
+
+for _id, _base in RESIDUAL_IDS.items():
+    if _id not in gym.registry:
+        gym.register(id=_id, entry_point="policies.residual:make_residual_env", kwargs={"scenario_id": _base},
+                     max_episode_steps=50, disable_env_checker=True)

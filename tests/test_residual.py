@@ -1,0 +1,67 @@
+"""The residual high-level policy's env: the scripted action plus a bounded, learned correction."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+pytest.importorskip("pybullet")
+import policies.residual as residual  # noqa: E402  (registers the TaskStackResidual ids)
+from policies.scripted import ScriptedPolicy  # noqa: E402
+
+ID = "TaskStackResidual/ReachGazeAvoid-v0"
+
+
+def test_zero_correction_is_the_scripted_policy():
+    """With a zero agent action every executed action equals the scripted policy's, step for step."""
+    env = gym.make(ID)
+    base = gym.make("TaskStack/ReachGazeAvoid-v0")
+    scripted = ScriptedPolicy(base)
+    try:
+        for seed in range(2):
+            obs, _ = env.reset(seed=seed)
+            obs_b, _ = base.reset(seed=seed)
+            scripted.reset()
+            for _ in range(50):
+                obs, reward, terminated, truncated, info = env.step(np.zeros(env.action_space.shape, np.float32))
+                obs_b, reward_b, terminated_b, truncated_b, info_b = base.step(scripted(obs_b))
+                np.testing.assert_array_equal(obs["observation"], obs_b["observation"])
+                assert reward == reward_b and terminated == terminated_b
+                if terminated or truncated:
+                    break
+            assert info["is_success"]
+    finally:
+        env.close()
+        base.close()
+
+
+def test_the_correction_is_scaled_and_can_overrule_the_phase():
+    env = gym.make(ID)
+    try:
+        obs, _ = env.reset(seed=0)
+        u = env.unwrapped
+        action = np.zeros(env.action_space.shape, np.float32)
+        action[6:] = [-1.0, -1.0, 1.0]  # scripted scores are +1/-1/-1: a correction of ±2 flips them
+        obs, *_ , info = env.step(action)
+        assert info["phase"] == u.phases[2]
+        wrapper = env.env  # TimeLimit -> ResidualScriptedEnv
+        while not isinstance(wrapper, residual.ResidualScriptedEnv):
+            wrapper = wrapper.env
+        np.testing.assert_allclose(wrapper.scale[:6], [0.3] * 3 + [0.5] * 3)
+    finally:
+        env.close()
+
+
+def test_bad_corrections_raise_and_the_joint_mode_is_refused():
+    env = gym.make(ID)
+    try:
+        env.reset(seed=0)
+        with pytest.raises(ValueError, match="finite"):
+            env.step(np.full(env.action_space.shape, np.nan, np.float32))
+        with pytest.raises(ValueError, match="shape"):
+            env.step(np.zeros(3, np.float32))
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="references"):
+        gym.make(ID, action_mode="joint")
