@@ -54,7 +54,8 @@ names to slices); entries are clipped to ±10. ``achieved_goal`` is the hand pos
 
 **Reward** (:meth:`TaskStackEnv.compute_reward`, vectorized, HER-ready):
 dense ``−‖achieved − desired‖ (m) − GAZE_WEIGHT·gaze error (rad)`` or sparse
-``−1`` until success, minus ``COLLISION_PENALTY`` in a step with a collision.
+``−1`` until success, minus ``COLLISION_PENALTY`` (100) in the step that ends
+the episode by a collision.
 Gaze error, hand speed and collision come from ``info``, so relabelled goals
 get consistent rewards.
 

@@ -6,6 +6,8 @@
 * :mod:`policies.evaluation` — :func:`~policies.evaluation.evaluate_policy`: N seeded episodes of
   any policy with an SB3-style ``predict`` → success rate, return, collisions, time to success
   (JSON-safe dict); :class:`~policies.evaluation.RandomPolicy`. No torch needed;
+* :mod:`policies.residual` — :class:`~policies.residual.ResidualScriptedEnv`: an agent's action is a
+  bounded correction of the scripted one (ids ``TaskStackResidual/ReachGazeAvoid(Moving)-v0``);
 * :mod:`policies.sb3` — PPO and SAC + HER with documented defaults: ``make_vec_env``
   (Monitor-wrapped, SubprocVecEnv for ``n_envs > 1``), ``build_model``, ``train`` (eval and
   checkpoint callbacks, CSV/TensorBoard logs, ``config.json``), ``load_model``. Needs
