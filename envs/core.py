@@ -124,6 +124,20 @@ PHASES = {
 }
 
 
+def check_action(action, space: spaces.Box) -> np.ndarray:
+    """``action`` as float64 clipped into ``space``'s bounds.
+
+    Raises:
+        ValueError: a shape other than ``space.shape``, or a NaN/inf entry (the message shows the action).
+    """
+    action = np.asarray(action, dtype=np.float64)
+    if action.shape != space.shape:
+        raise ValueError(f"action must have shape {space.shape}, got {action.shape}")
+    if not np.all(np.isfinite(action)):
+        raise ValueError(f"action must be finite, got {action}")
+    return np.clip(action, space.low, space.high)
+
+
 def _check_choice(name: str, value, choices) -> None:
     if value not in choices:
         raise ValueError(f"unknown {name} {value!r}; valid: {', '.join(map(repr, choices))}")
@@ -439,12 +453,7 @@ class TaskStackEnv(gym.Env):
 
     def step(self, action):
         """One high-level decision: set references/switches, run ``control_steps`` control steps."""
-        action = np.asarray(action, dtype=np.float64)
-        if action.shape != self.action_space.shape:
-            raise ValueError(f"action must have shape {self.action_space.shape}, got {action.shape}")
-        if not np.all(np.isfinite(action)):
-            raise ValueError(f"action must be finite, got {action}")
-        self._apply_action(np.clip(action, -1.0, 1.0))
+        self._apply_action(check_action(action, self.action_space))
         worst: dict[str, str] = {}
         for _ in range(self.control_steps):
             self._move_obstacles(self._time)

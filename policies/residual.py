@@ -22,6 +22,8 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
+from envs.core import check_action
+
 from .scripted import ScriptedPolicy
 
 #: Scale of the agent's correction per action block: reference (3), gaze offset (3), switch scores (rest).
@@ -59,13 +61,9 @@ class ResidualScriptedEnv(gym.Wrapper):
 
     def step(self, action):
         """Apply ``clip(scripted(obs) + scale · action, −1, 1)``; bad actions raise as in the env."""
-        action = np.asarray(action, dtype=np.float64)
-        if action.shape != self.action_space.shape:
-            raise ValueError(f"action must have shape {self.action_space.shape}, got {action.shape}")
-        if not np.all(np.isfinite(action)):
-            raise ValueError(f"action must be finite, got {action}")
+        action = check_action(action, self.action_space)
         base = self.policy(self._obs).astype(np.float64)
-        executed = np.clip(base + self.scale * np.clip(action, -1.0, 1.0), -1.0, 1.0).astype(np.float32)
+        executed = np.clip(base + self.scale * action, -1.0, 1.0).astype(np.float32)
         obs, reward, terminated, truncated, info = self.env.step(executed)
         self._obs = obs
         return obs, reward, terminated, truncated, info
