@@ -10,6 +10,12 @@ with ``a_agent ∈ [−1, 1]`` the agent's action and ``s`` a per-entry scale
 With ``a_agent = 0`` it *is* the scripted policy (:class:`policies.scripted.ScriptedPolicy`),
 so the agent starts from the baseline and can only be judged on what it adds (time to success).
 
+The scripted policy is a state machine (its leg of the route over the panel is not in the env's
+observation), so by default (``observe_base=True``) the agent's ``observation`` vector is the
+env's followed by the scripted action ``a_scripted(obs)`` and a one-hot of the scripted leg
+(``direct``/``climb``/``across``): without them the critic would have to guess what its
+correction is added to. ``achieved_goal``/``desired_goal`` are unchanged.
+
 Registered ids (on ``import policies.residual``, or with the module prefix
 ``gym.make("policies.residual:TaskStackResidual/ReachGazeAvoid-v0")``, which imports it):
 ``TaskStackResidual/ReachGazeAvoid-v0`` and ``TaskStackResidual/ReachGazeAvoidMoving-v0``, the
@@ -36,50 +42,73 @@ class ResidualScriptedEnv(gym.Wrapper):
     Args:
         env: A ``TaskStack/*`` env in the references action mode (made by ``gym.make``).
         scale: Per-block scales (see :data:`RESIDUAL_SCALE`).
+        observe_base: Append the scripted action and leg one-hot to ``observation`` (see the
+            module docstring); ``False`` gives the env's observation space unchanged.
 
     Raises:
         ValueError: an env in the joint action mode (the scripted policy does not drive it).
     """
 
-    def __init__(self, env: gym.Env, scale: dict | None = None):
+    def __init__(self, env: gym.Env, scale: dict | None = None, observe_base: bool = True):
         super().__init__(env)
         self.policy = ScriptedPolicy(env)
+        self.observe_base = bool(observe_base)
         s = dict(RESIDUAL_SCALE, **(scale or {}))
         n = env.action_space.shape[0]
         self.scale = np.full(n, s["scores"])
         self.scale[:3] = s["reference"]
         self.scale[3:6] = s["gaze"]
         self.action_space = gym.spaces.Box(-1.0, 1.0, (n,), np.float32)
-        self._obs = None
+        if self.observe_base:
+            inner = env.observation_space["observation"]
+            extra = n + len(ScriptedPolicy.MODES)  # scripted action in [-1, 1], leg one-hot in {0, 1}
+            low = np.concatenate([inner.low, -np.ones(extra, inner.dtype)])
+            high = np.concatenate([inner.high, np.ones(extra, inner.dtype)])
+            self.observation_space = gym.spaces.Dict(
+                {**env.observation_space.spaces, "observation": gym.spaces.Box(low, high, dtype=inner.dtype)})
+        self._base = None
+
+    def _augment(self, obs: dict) -> dict:
+        """Compute the scripted action for ``obs`` (advancing its state machine once) and, with
+        ``observe_base``, append it and the leg one-hot to ``obs["observation"]``."""
+        self._base = self.policy(obs).astype(np.float64)
+        if not self.observe_base:
+            return obs
+        leg = np.zeros(len(ScriptedPolicy.MODES))
+        leg[ScriptedPolicy.MODES.index(self.policy.mode)] = 1.0
+        o = obs["observation"]
+        return dict(obs, observation=np.concatenate([o, self._base, leg]).astype(o.dtype))
 
     def reset(self, **kwargs):
         """Reset the env and the scripted policy's state machine."""
         obs, info = self.env.reset(**kwargs)
         self.policy.reset()
-        self._obs = obs
-        return obs, info
+        return self._augment(obs), info
 
     def step(self, action):
         """Apply ``clip(scripted(obs) + scale · action, −1, 1)``; bad actions raise as in the env."""
         action = check_action(action, self.action_space)
-        base = self.policy(self._obs).astype(np.float64)
-        executed = np.clip(base + self.scale * action, -1.0, 1.0).astype(np.float32)
+        if self._base is None:
+            raise RuntimeError("call reset() before step()")
+        executed = np.clip(self._base + self.scale * action, -1.0, 1.0).astype(np.float32)
         obs, reward, terminated, truncated, info = self.env.step(executed)
-        self._obs = obs
-        return obs, reward, terminated, truncated, info
+        return self._augment(obs), reward, terminated, truncated, info
 
     def compute_reward(self, achieved_goal, desired_goal, info):
         """The wrapped env's (HER relabels through it)."""
         return self.env.unwrapped.compute_reward(achieved_goal, desired_goal, info)
 
 
-def make_residual_env(scenario_id: str = "TaskStack/ReachGazeAvoid-v0", **kwargs) -> ResidualScriptedEnv:
-    """``gym.make(scenario_id, **kwargs)`` wrapped in :class:`ResidualScriptedEnv` (registry entry point)."""
+def make_residual_env(scenario_id: str = "TaskStack/ReachGazeAvoid-v0", observe_base: bool = True,
+                      **kwargs) -> ResidualScriptedEnv:
+    """``gym.make(scenario_id, **kwargs)`` wrapped in :class:`ResidualScriptedEnv` (registry entry point).
+
+    ``observe_base`` goes to the wrapper; every other keyword argument to the TaskStack env."""
     import envs  # noqa: F401  (registers the TaskStack ids)
 
     if kwargs.get("action_mode", "references") != "references":
         raise ValueError("the residual policy corrects the scripted one: action_mode must be 'references'")
-    return ResidualScriptedEnv(gym.make(scenario_id, **kwargs).env)  # the outer TimeLimit is re-added below
+    return ResidualScriptedEnv(gym.make(scenario_id, **kwargs).env, observe_base=observe_base)  # the outer TimeLimit is re-added below
 
 
 RESIDUAL_IDS = {

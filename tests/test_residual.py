@@ -23,10 +23,11 @@ def test_zero_correction_is_the_scripted_policy():
             obs, _ = env.reset(seed=seed)
             obs_b, _ = base.reset(seed=seed)
             scripted.reset()
+            n = obs_b["observation"].size
             for _ in range(50):
                 obs, reward, terminated, truncated, info = env.step(np.zeros(env.action_space.shape, np.float32))
                 obs_b, reward_b, terminated_b, truncated_b, info_b = base.step(scripted(obs_b))
-                np.testing.assert_array_equal(obs["observation"], obs_b["observation"])
+                np.testing.assert_array_equal(obs["observation"][:n], obs_b["observation"])
                 assert reward == reward_b and terminated == terminated_b
                 if terminated or truncated:
                     break
@@ -34,6 +35,41 @@ def test_zero_correction_is_the_scripted_policy():
     finally:
         env.close()
         base.close()
+
+
+def test_the_agent_observes_the_scripted_action_and_leg():
+    """``observation`` = env observation, then the scripted action for it, then the leg one-hot."""
+    env = gym.make(ID)
+    base = gym.make("TaskStack/ReachGazeAvoid-v0")
+    scripted = ScriptedPolicy(base)
+    try:
+        assert env.observation_space["observation"].shape[0] == (
+            base.observation_space["observation"].shape[0] + env.action_space.shape[0] + len(ScriptedPolicy.MODES))
+        obs, _ = env.reset(seed=3)
+        obs_b, _ = base.reset(seed=3)
+        scripted.reset()
+        n, m = obs_b["observation"].size, env.action_space.shape[0]
+        legs = set()
+        for _ in range(50):
+            expected = scripted(obs_b)
+            np.testing.assert_allclose(obs["observation"][n:n + m], expected, atol=1e-6)
+            leg = obs["observation"][n + m:]
+            assert leg.sum() == 1.0 and ScriptedPolicy.MODES[int(np.argmax(leg))] == scripted.mode
+            legs.add(scripted.mode)
+            assert env.observation_space.contains(obs)
+            obs, _, terminated, truncated, _ = env.step(np.zeros(m, np.float32))
+            obs_b, _, done_b, trunc_b, _ = base.step(expected)
+            if terminated or truncated:
+                break
+        assert len(legs) >= 2  # seed 3 goes over the panel: the observed leg changed on the way
+    finally:
+        env.close()
+        base.close()
+    plain = gym.make(ID, observe_base=False)
+    try:
+        assert plain.observation_space == base.observation_space
+    finally:
+        plain.close()
 
 
 def test_the_correction_is_scaled_and_can_overrule_the_phase():
