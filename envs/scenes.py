@@ -41,6 +41,10 @@ class RobotSetup:
         panel_height: Panel height (m) in the avoid scenes.
         avoid_scenes: Whether the avoid scenes are built for this robot (the scripted baseline
             gets through them); see :data:`ROBOT_SETUPS`.
+        sides: Signs of ``lateral`` the avoid scenes' goals are drawn from (one drawn per episode).
+        avoid_reach: Start-to-goal distance (m) along ``lateral`` in the avoid scenes (before noise).
+        panel_drop: Offset (m) of the panel's centre below the start→goal segment.
+        panel_fraction: Where the panel stands on the start→goal segment (fraction of the way).
     """
 
     hand: str
@@ -54,6 +58,10 @@ class RobotSetup:
     panel_shift: float = 0.0
     panel_height: float = 0.30
     avoid_scenes: bool = True
+    sides: tuple = (-1.0, 1.0)
+    avoid_reach: float = 0.48
+    panel_drop: float = 0.0
+    panel_fraction: float = 0.5
 
 
 ROBOT_SETUPS: dict[str, RobotSetup] = {
@@ -164,11 +172,11 @@ def sample_scene(scenario: Scenario, setup: RobotSetup, start: np.ndarray, rng: 
                 break
         inspect = _inspection_point(goal, lateral, width, rng) if scenario.gaze else goal.copy()
         return SceneSample(goal, inspect)
-    side = rng.choice([-1.0, 1.0])
-    goal = (start + side * (AVOID_REACH + rng.uniform(-0.03, 0.05)) * lateral
+    side = float(rng.choice(setup.sides))
+    goal = (start + side * (setup.avoid_reach + rng.uniform(-0.03, 0.05)) * lateral
             + rng.uniform(-0.05, 0.05) * width + rng.uniform(-0.08, 0.04) * up)
-    centre = (start + PANEL_FRACTION * (goal - start) + (setup.panel_shift + rng.uniform(-0.02, 0.02)) * width
-              + rng.uniform(-0.03, 0.03) * up)
+    centre = (start + setup.panel_fraction * (goal - start) + (setup.panel_shift + rng.uniform(-0.02, 0.02)) * width
+              + (rng.uniform(-0.03, 0.03) - setup.panel_drop) * up)
     rotation = np.column_stack([lateral, np.cross(up, lateral), up])  # right-handed: thin along lateral
     inspect = _inspection_point(goal, side * lateral, width, rng)
     moving = scenario.obstacles == "moving"

@@ -10,10 +10,16 @@ with ``a_agent ∈ [−1, 1]`` the agent's action and ``s`` a per-entry scale
 With ``a_agent = 0`` it *is* the scripted policy (:class:`policies.scripted.ScriptedPolicy`),
 so the agent starts from the baseline and can only be judged on what it adds (time to success).
 
+Near the goal the correction fades out: it is multiplied by ``min(1, ‖p_hand − p_goal‖ / r_fade)``
+(``fade_radius`` r_fade, default :data:`FADE_RADIUS` = 0.1 m). The last centimetres need a
+reference correction of exactly zero (the success tolerance is 2 cm, the reference correction
+spans ±0.3 of the workspace box, i.e. ±8–16 cm), which a squashed-Gaussian SAC policy finds hard
+to output; the agent shapes the route, the scripted policy settles.
+
 The scripted policy is a state machine (its leg of the route over the panel is not in the env's
 observation), so by default (``observe_base=True``) the agent's ``observation`` vector is the
 env's followed by the scripted action ``a_scripted(obs)`` and a one-hot of the scripted leg
-(``direct``/``climb``/``across``): without them the critic would have to guess what its
+(``direct``/``climb``/``across``) and the fade factor: without them the critic would have to guess what its
 correction is added to. ``achieved_goal``/``desired_goal`` are unchanged.
 
 Registered ids (on ``import policies.residual``, or with the module prefix
@@ -34,6 +40,8 @@ from .scripted import ScriptedPolicy
 
 #: Scale of the agent's correction per action block: reference (3), gaze offset (3), switch scores (rest).
 RESIDUAL_SCALE = {"reference": 0.3, "gaze": 0.5, "scores": 2.0}
+#: Hand–goal distance (m) below which the correction fades linearly to zero at the goal.
+FADE_RADIUS = 0.10
 
 
 class ResidualScriptedEnv(gym.Wrapper):
@@ -42,17 +50,22 @@ class ResidualScriptedEnv(gym.Wrapper):
     Args:
         env: A ``TaskStack/*`` env in the references action mode (made by ``gym.make``).
         scale: Per-block scales (see :data:`RESIDUAL_SCALE`).
-        observe_base: Append the scripted action and leg one-hot to ``observation`` (see the
-            module docstring); ``False`` gives the env's observation space unchanged.
+        observe_base: Append the scripted action, leg one-hot and fade factor to ``observation``
+            (see the module docstring); ``False`` gives the env's observation space unchanged.
+        fade_radius: r_fade (m); 0 turns the fade off (the correction keeps its full scale).
 
     Raises:
         ValueError: an env in the joint action mode (the scripted policy does not drive it).
     """
 
-    def __init__(self, env: gym.Env, scale: dict | None = None, observe_base: bool = True):
+    def __init__(self, env: gym.Env, scale: dict | None = None, observe_base: bool = True,
+                 fade_radius: float = FADE_RADIUS):
         super().__init__(env)
+        if not (np.isfinite(fade_radius) and fade_radius >= 0):
+            raise ValueError(f"fade_radius must be finite and >= 0 (m), got {fade_radius!r}")
         self.policy = ScriptedPolicy(env)
         self.observe_base = bool(observe_base)
+        self.fade_radius = float(fade_radius)
         s = dict(RESIDUAL_SCALE, **(scale or {}))
         n = env.action_space.shape[0]
         self.scale = np.full(n, s["scores"])
@@ -61,23 +74,27 @@ class ResidualScriptedEnv(gym.Wrapper):
         self.action_space = gym.spaces.Box(-1.0, 1.0, (n,), np.float32)
         if self.observe_base:
             inner = env.observation_space["observation"]
-            extra = n + len(ScriptedPolicy.MODES)  # scripted action in [-1, 1], leg one-hot in {0, 1}
+            extra = n + len(ScriptedPolicy.MODES) + 1  # scripted action, leg one-hot, fade factor
             low = np.concatenate([inner.low, -np.ones(extra, inner.dtype)])
             high = np.concatenate([inner.high, np.ones(extra, inner.dtype)])
             self.observation_space = gym.spaces.Dict(
                 {**env.observation_space.spaces, "observation": gym.spaces.Box(low, high, dtype=inner.dtype)})
         self._base = None
+        self._fade = 1.0
 
     def _augment(self, obs: dict) -> dict:
-        """Compute the scripted action for ``obs`` (advancing its state machine once) and, with
-        ``observe_base``, append it and the leg one-hot to ``obs["observation"]``."""
+        """Compute the scripted action (advancing its state machine once) and the fade factor
+        for ``obs``; with ``observe_base``, append them and the leg one-hot to ``obs["observation"]``."""
         self._base = self.policy(obs).astype(np.float64)
+        if self.fade_radius > 0:
+            d = float(np.linalg.norm(np.asarray(obs["achieved_goal"]) - np.asarray(obs["desired_goal"])))
+            self._fade = min(1.0, d / self.fade_radius)
         if not self.observe_base:
             return obs
         leg = np.zeros(len(ScriptedPolicy.MODES))
         leg[ScriptedPolicy.MODES.index(self.policy.mode)] = 1.0
         o = obs["observation"]
-        return dict(obs, observation=np.concatenate([o, self._base, leg]).astype(o.dtype))
+        return dict(obs, observation=np.concatenate([o, self._base, leg, [self._fade]]).astype(o.dtype))
 
     def reset(self, **kwargs):
         """Reset the env and the scripted policy's state machine."""
@@ -86,11 +103,11 @@ class ResidualScriptedEnv(gym.Wrapper):
         return self._augment(obs), info
 
     def step(self, action):
-        """Apply ``clip(scripted(obs) + scale · action, −1, 1)``; bad actions raise as in the env."""
+        """Apply ``clip(scripted(obs) + fade · scale · action, −1, 1)``; bad actions raise as in the env."""
         action = check_action(action, self.action_space)
         if self._base is None:
             raise RuntimeError("call reset() before step()")
-        executed = np.clip(self._base + self.scale * action, -1.0, 1.0).astype(np.float32)
+        executed = np.clip(self._base + self._fade * self.scale * action, -1.0, 1.0).astype(np.float32)
         obs, reward, terminated, truncated, info = self.env.step(executed)
         return self._augment(obs), reward, terminated, truncated, info
 
@@ -100,15 +117,16 @@ class ResidualScriptedEnv(gym.Wrapper):
 
 
 def make_residual_env(scenario_id: str = "TaskStack/ReachGazeAvoid-v0", observe_base: bool = True,
-                      **kwargs) -> ResidualScriptedEnv:
+                      fade_radius: float = FADE_RADIUS, **kwargs) -> ResidualScriptedEnv:
     """``gym.make(scenario_id, **kwargs)`` wrapped in :class:`ResidualScriptedEnv` (registry entry point).
 
-    ``observe_base`` goes to the wrapper; every other keyword argument to the TaskStack env."""
+    ``observe_base`` and ``fade_radius`` go to the wrapper; every other keyword argument to the TaskStack env."""
     import envs  # noqa: F401  (registers the TaskStack ids)
 
     if kwargs.get("action_mode", "references") != "references":
         raise ValueError("the residual policy corrects the scripted one: action_mode must be 'references'")
-    return ResidualScriptedEnv(gym.make(scenario_id, **kwargs).env, observe_base=observe_base)  # the outer TimeLimit is re-added below
+    return ResidualScriptedEnv(gym.make(scenario_id, **kwargs).env, observe_base=observe_base,
+                               fade_radius=fade_radius)  # the outer TimeLimit is re-added below
 
 
 RESIDUAL_IDS = {

@@ -44,7 +44,7 @@ def test_the_agent_observes_the_scripted_action_and_leg():
     scripted = ScriptedPolicy(base)
     try:
         assert env.observation_space["observation"].shape[0] == (
-            base.observation_space["observation"].shape[0] + env.action_space.shape[0] + len(ScriptedPolicy.MODES))
+            base.observation_space["observation"].shape[0] + env.action_space.shape[0] + len(ScriptedPolicy.MODES) + 1)
         obs, _ = env.reset(seed=3)
         obs_b, _ = base.reset(seed=3)
         scripted.reset()
@@ -53,7 +53,9 @@ def test_the_agent_observes_the_scripted_action_and_leg():
         for _ in range(50):
             expected = scripted(obs_b)
             np.testing.assert_allclose(obs["observation"][n:n + m], expected, atol=1e-6)
-            leg = obs["observation"][n + m:]
+            leg = obs["observation"][n + m:-1]
+            distance = np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"])
+            assert obs["observation"][-1] == pytest.approx(min(1.0, distance / residual.FADE_RADIUS), abs=1e-6)
             assert leg.sum() == 1.0 and ScriptedPolicy.MODES[int(np.argmax(leg))] == scripted.mode
             legs.add(scripted.mode)
             assert env.observation_space.contains(obs)
@@ -101,3 +103,38 @@ def test_bad_corrections_raise_and_the_joint_mode_is_refused():
         env.close()
     with pytest.raises(ValueError, match="references"):
         gym.make(ID, action_mode="joint")
+
+
+def test_the_correction_fades_to_zero_at_the_goal():
+    """Executed action = scripted + min(1, d / r_fade) · scale · correction, d the hand–goal distance."""
+    env = gym.make(ID)
+    try:
+        wrapper = env.env
+        while not isinstance(wrapper, residual.ResidualScriptedEnv):
+            wrapper = wrapper.env
+        executed = []
+        inner_step = wrapper.env.step
+
+        def record(action):
+            executed.append(np.array(action, dtype=float))
+            return inner_step(action)
+
+        wrapper.env.step = record
+        obs, _ = env.reset(seed=0)
+        correction = np.full(env.action_space.shape, 0.5, np.float32)
+        fades = []
+        for _ in range(50):
+            base, fade = wrapper._base.copy(), wrapper._fade
+            distance = np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"])
+            assert fade == pytest.approx(min(1.0, distance / residual.FADE_RADIUS))
+            obs, _, terminated, truncated, _ = env.step(correction)
+            np.testing.assert_allclose(executed[-1], np.clip(base + fade * wrapper.scale * correction, -1, 1),
+                                       atol=1e-6)
+            fades.append(fade)
+            if terminated or truncated:
+                break
+        assert max(fades) == 1.0 and min(fades) < 0.5  # far from the goal: full scale; near it: faded
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="fade_radius"):
+        gym.make(ID, fade_radius=-0.1)
