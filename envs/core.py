@@ -148,7 +148,8 @@ class TaskStackEnv(gym.Env):
 
     Args:
         scenario: One of :data:`envs.scenes.SCENARIOS` (set by the registered id).
-        robot: ``"panda"`` (default) or ``"ur5"`` (Reach and ReachGaze only).
+        robot: ``"panda"`` (default) or ``"ur5"`` (its avoid scenes' goals lie on one side, see
+            :data:`envs.scenes.ROBOT_SETUPS`).
         mode: Stack mode, ``"strict"`` (default, eq. 1.9) or ``"soft"`` (eq. 1.10).
         reward_type: ``"dense"`` (default) or ``"sparse"``.
         action_mode: ``"references"`` (default) or ``"joint"``.
@@ -203,10 +204,6 @@ class TaskStackEnv(gym.Env):
         self.solver = solver
         self.scenario = SCENARIOS[scenario]
         self.setup = ROBOT_SETUPS[robot]
-        if self.scenario.avoid and not self.setup.avoid_scenes:
-            valid = [name for name, setup in ROBOT_SETUPS.items() if setup.avoid_scenes]
-            raise ValueError(f"the {scenario} scenes are not built for robot {robot!r} (see envs.scenes.ROBOT_SETUPS); "
-                             f"robots with avoid scenes: {', '.join(map(repr, valid))}")
         self.robot_name = robot
         self.mode = mode
         self.reward_type = reward_type

@@ -39,11 +39,7 @@ class RobotSetup:
         panel_shift: Offset (m) of the avoid scenes' panel along ``width`` from the start→goal segment
             (a long forearm that sweeps over the panel's inner end needs it moved outwards).
         panel_height: Panel height (m) in the avoid scenes.
-        avoid_scenes: Whether the avoid scenes are built for this robot (the scripted baseline
-            gets through them); see :data:`ROBOT_SETUPS`.
-        sides: Signs of ``lateral`` the avoid scenes' goals are drawn from (one drawn per episode).
-        avoid_reach: Start-to-goal distance (m) along ``lateral`` in the avoid scenes (before noise).
-        panel_drop: Offset (m) of the panel's centre below the start→goal segment.
+        sides: Signs of ``lateral`` the avoid scenes' goals are drawn from (one per episode).
         panel_fraction: Where the panel stands on the start→goal segment (fraction of the way).
     """
 
@@ -57,22 +53,20 @@ class RobotSetup:
     width: tuple = (1.0, 0.0, 0.0)
     panel_shift: float = 0.0
     panel_height: float = 0.30
-    avoid_scenes: bool = True
     sides: tuple = (-1.0, 1.0)
-    avoid_reach: float = 0.48
-    panel_drop: float = 0.0
     panel_fraction: float = 0.5
 
 
 ROBOT_SETUPS: dict[str, RobotSetup] = {
     "panda": RobotSetup("panda_hand_tcp", (0.0, -0.4, 0.0, -2.2, 0.0, 1.9, 0.8),
                         (0.2, -0.55, 0.1), (0.8, 0.55, 0.85), (0.3, -0.35, 0.2), (0.6, 0.35, 0.6)),
-    # UR5: Reach and ReachGaze only. In the panel scenes its long forearm, swinging with the
-    # shoulder joint, sweeps across the panel's top whichever way the hand goes over it (measured:
-    # the scripted route reached 0–25 % of 20 seeds for panel shifts 0.1–0.15 m, heights 0.2–0.3 m).
+    # UR5, avoid scenes: goals towards −y only. Towards +y they would lie 0.85 m from the base, at
+    # the edge of its reach (the hand pressed on the panel there: 0–25 % scripted). Its forearm runs
+    # 10 cm on the −y side of the tool, so the panel stands a little further on (0.55 of the way) to
+    # clear it at the start. Measured: scripted 50/50 static and 20/20 moving, straight 0/25 and 0/10.
     "ur5": RobotSetup("tool0", (0.0, -1.2, 1.4, -1.5, -1.5, 0.3),
                       (0.25, -0.45, 0.1), (0.8, 0.55, 0.75), (0.35, -0.3, 0.15), (0.7, 0.45, 0.5),
-                      avoid_scenes=False),
+                      sides=(-1.0,), panel_fraction=0.55),
 }
 
 
@@ -113,8 +107,6 @@ def panel_size(setup: "RobotSetup") -> np.ndarray:
     return np.array([PANEL_THICKNESS, PANEL_WIDTH, setup.panel_height])
 #: Distance (m) from the start to the goal along ``lateral`` in the avoid scenes (before noise).
 AVOID_REACH = 0.48
-#: Where the panel stands on the start→goal segment (fraction of the way).
-PANEL_FRACTION = 0.5
 #: Moving panel: amplitude (m) and period (s) of its slide along ``width``.
 PANEL_AMPLITUDE = 0.10
 PANEL_PERIOD = 4.0
@@ -173,10 +165,10 @@ def sample_scene(scenario: Scenario, setup: RobotSetup, start: np.ndarray, rng: 
         inspect = _inspection_point(goal, lateral, width, rng) if scenario.gaze else goal.copy()
         return SceneSample(goal, inspect)
     side = float(rng.choice(setup.sides))
-    goal = (start + side * (setup.avoid_reach + rng.uniform(-0.03, 0.05)) * lateral
+    goal = (start + side * (AVOID_REACH + rng.uniform(-0.03, 0.05)) * lateral
             + rng.uniform(-0.05, 0.05) * width + rng.uniform(-0.08, 0.04) * up)
     centre = (start + setup.panel_fraction * (goal - start) + (setup.panel_shift + rng.uniform(-0.02, 0.02)) * width
-              + (rng.uniform(-0.03, 0.03) - setup.panel_drop) * up)
+              + rng.uniform(-0.03, 0.03) * up)
     rotation = np.column_stack([lateral, np.cross(up, lateral), up])  # right-handed: thin along lateral
     inspect = _inspection_point(goal, side * lateral, width, rng)
     moving = scenario.obstacles == "moving"

@@ -164,11 +164,6 @@ def test_bad_keyword_arguments_name_the_valid_choices(kwargs, match):
         _make("TaskStack/ReachGazeAvoid-v0", **kwargs)
 
 
-def test_avoid_scenes_refuse_a_robot_they_are_not_built_for():
-    with pytest.raises(ValueError, match="robots with avoid scenes: 'panda'"):
-        _make("TaskStack/ReachGazeAvoid-v0", robot="ur5")
-
-
 def test_human_mode_without_a_display_fails_clearly(monkeypatch):
     """PyBullet's GUI would exit() the process without a display: the world raises a clear error first."""
     import taskstack as ts
@@ -428,10 +423,11 @@ def test_the_moving_panel_moves_and_its_velocity_is_observed():
 
 
 # ---------------------------------------------------- the scenario needs a policy
+@pytest.mark.parametrize("robot", ["panda", "ur5"])
 @pytest.mark.parametrize("env_id", AVOID_IDS)
-def test_a_reference_sent_straight_to_the_goal_gets_stuck_behind_the_panel(env_id):
+def test_a_reference_sent_straight_to_the_goal_gets_stuck_behind_the_panel(env_id, robot):
     """The local minimum of reactive avoidance: the hand is held at d_s in front of the panel, far from the goal."""
-    env = _make(env_id)
+    env = _make(env_id, robot=robot)
     try:
         for seed in range(3):
             obs, _ = env.reset(seed=seed)
@@ -446,13 +442,14 @@ def test_a_reference_sent_straight_to_the_goal_gets_stuck_behind_the_panel(env_i
         env.close()
 
 
+@pytest.mark.parametrize("robot", ["panda", "ur5"])
 @pytest.mark.parametrize("env_id", AVOID_IDS)
-def test_the_scripted_route_over_the_panel_succeeds_without_collision(env_id):
+def test_the_scripted_route_over_the_panel_succeeds_without_collision(env_id, robot):
     """ScriptedPolicy (via points above the panel, then the goal) succeeds on fixed seeds, keeps d_s within
     15 mm (the moving panel pushes into the arm), never collides, and tracking stays within the bound."""
     from policies.scripted import ScriptedPolicy
 
-    env = _make(env_id)
+    env = _make(env_id, robot=robot)
     policy = ScriptedPolicy(env)
     try:
         for seed in range(5):
