@@ -40,6 +40,29 @@ def resolve_env_id(env_id: str) -> str:
     return f"{NAMESPACE}/{env_id}"
 
 
+#: ``gym.make`` keyword arguments the train/evaluate CLIs expose: (option, env keyword, choices, help).
+ENV_OPTIONS = (
+    ("--robot", "robot", ("panda", "ur5"), "env robot"),
+    ("--action-mode", "action_mode", ("references", "joint"), "env action mode"),
+    ("--reward-type", "reward_type", ("dense", "sparse"), "env reward"),
+    ("--stack-mode", "mode", ("strict", "soft"), "env task-stack mode ('mode')"),
+    ("--reference", "reference", ("workspace", "goal_offset"),
+     "env 'reference': how the references action's first 3 entries place the reach reference"),
+)
+
+
+def add_env_arguments(parser, default_note: str = "the env default") -> None:
+    """Add the :data:`ENV_OPTIONS` (all default ``None``: ``default_note``) to an argparse parser."""
+    for option, _, choices, text in ENV_OPTIONS:
+        parser.add_argument(option, choices=list(choices), default=None, help=f"{text} (None: {default_note})")
+
+
+def env_kwargs_from_args(args) -> dict:
+    """The ``gym.make`` keyword arguments set on the command line (options left at ``None`` are omitted)."""
+    return {key: getattr(args, option[2:].replace("-", "_")) for option, key, _, _ in ENV_OPTIONS
+            if getattr(args, option[2:].replace("-", "_")) is not None}
+
+
 def make_env(env_id: str, env_kwargs: dict | None = None) -> gym.Env:
     """``gym.make`` of a (short or full) TaskStack id after ``import envs`` (which registers the ids)."""
     import envs  # noqa: F401  (registers the TaskStack/* ids)

@@ -45,10 +45,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="env id, short or full (None: the model's config.json, else ReachGazeAvoid-v0)")
     p.add_argument("--episodes", type=int, default=50, help="number of episodes")
     p.add_argument("--seed", type=int, default=1000, help="episode i is reset with seed + i")
-    p.add_argument("--action-mode", choices=["references", "joint"], default=None,
-                   help="env action mode (None: the model's config.json, else the env default)")
-    p.add_argument("--reward-type", choices=["dense", "sparse"], default=None,
-                   help="env reward (None: the model's config.json, else the env default)")
+    from policies.evaluation import add_env_arguments
+
+    add_env_arguments(p, "the model's config.json, else the env default")
     p.add_argument("--stochastic", action="store_true", help="sample SB3 actions instead of the mean action")
     p.add_argument("--policy-seed", type=int, default=0, help="seed of the random policy's generator")
     p.add_argument("--threads", type=int, default=1, help="torch threads for --model (<= 0: torch's default)")
@@ -61,13 +60,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.episodes < 1:
         raise SystemExit("--episodes must be >= 1")
-    from policies.evaluation import RandomPolicy, evaluate_policy, make_env, resolve_env_id
+    from policies.evaluation import RandomPolicy, env_kwargs_from_args, evaluate_policy, make_env, resolve_env_id
 
-    overrides = {}
-    if args.action_mode is not None:
-        overrides["action_mode"] = args.action_mode
-    if args.reward_type is not None:
-        overrides["reward_type"] = args.reward_type
+    overrides = env_kwargs_from_args(args)
 
     if args.model is not None:
         from policies.sb3 import load_model, make_env_for_model, read_config, set_torch_threads

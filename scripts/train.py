@@ -91,13 +91,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vec", choices=["subproc", "dummy"], default="subproc", help="VecEnv type when --n-envs > 1")
     p.add_argument("--seed", type=int, default=0, help="seed of the model and the training envs (seed + rank)")
     p.add_argument("--out", default=None, help="output folder (None: runs/<algo>_<env>_s<seed>)")
-    p.add_argument("--action-mode", choices=["references", "joint"], default=None,
-                   help="env action mode (None: the env default, references)")
-    p.add_argument("--reward-type", choices=["dense", "sparse"], default=None,
-                   help="env reward (None: the env default, dense)")
-    p.add_argument("--stack-mode", choices=["strict", "soft"], default=None, help="task-stack mode (env 'mode')")
-    p.add_argument("--reference", choices=["workspace", "goal_offset"], default=None,
-                   help="how the references action's first 3 entries place the reach reference (env 'reference')")
+    from policies.evaluation import add_env_arguments
+
+    add_env_arguments(p)
     p.add_argument("--eval-freq", type=int, default=10_000, help="evaluate every N env steps (<= 0: never)")
     p.add_argument("--eval-episodes", type=int, default=20, help="episodes per evaluation")
     p.add_argument("--checkpoint-freq", type=int, default=50_000, help="checkpoint every N env steps (<= 0: never)")
@@ -113,19 +109,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from policies.evaluation import resolve_env_id
+    from policies.evaluation import env_kwargs_from_args, resolve_env_id
     from policies.sb3 import train
 
     env_id = resolve_env_id(args.env)
-    env_kwargs = {}
-    if args.action_mode is not None:
-        env_kwargs["action_mode"] = args.action_mode
-    if args.reward_type is not None:
-        env_kwargs["reward_type"] = args.reward_type
-    if args.stack_mode is not None:
-        env_kwargs["mode"] = args.stack_mode
-    if args.reference is not None:
-        env_kwargs["reference"] = args.reference
+    env_kwargs = env_kwargs_from_args(args)
     out = args.out or f"runs/{args.algo}_{env_id.split('/')[-1]}_s{args.seed}"
     formats = ["csv"] if args.quiet else ["stdout", "csv"]
     if not args.no_tensorboard:

@@ -129,10 +129,11 @@ def test_sac_her_smoke_train_save_load_same_predictions(tmp_path):
         venv.close()
 
 
+@pytest.mark.parametrize("robot", ["panda", "ur5"])
 @pytest.mark.parametrize("env_id", ["TaskStack/ReachGazeAvoid-v0", "TaskStack/ReachGazeAvoidMoving-v0"])
-def test_scripted_policy_meets_spec_on_fixed_seeds(env_id):
+def test_scripted_policy_meets_spec_on_fixed_seeds(env_id, robot):
     """Spec: the scripted baseline succeeds in >= 95 % of seeded episodes and never collides."""
-    env = gym.make(env_id)
+    env = gym.make(env_id, robot=robot)
     try:
         summary = evaluate_policy(ScriptedPolicy(env), env_id, n_episodes=20, seed=0, env=env)
     finally:
@@ -172,6 +173,20 @@ def test_evaluate_cli_random_prints_json(tmp_path):
     assert report["env_id"] == "TaskStack/ReachGazeAvoid-v0" and report["n_episodes"] == 2
     assert 0.0 <= report["success_rate"] <= 1.0 and report["policy"] == "random"
     assert json.loads(out.read_text()) == report
+
+
+def test_evaluate_cli_passes_env_options_to_the_env():
+    """``--robot ur5 --stack-mode soft`` reach ``gym.make`` and the report, and the scripted policy drives that env."""
+    proc = subprocess.run([sys.executable, str(REPO / "scripts" / "evaluate.py"), "--policy", "scripted", "--env",
+                           "ReachGazeAvoid-v0", "--robot", "ur5", "--stack-mode", "soft", "--episodes", "2",
+                           "--json"], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout)
+    assert report["env_kwargs"] == {"robot": "ur5", "mode": "soft"}
+    assert report["success_rate"] == 1.0 and report["collisions"] == 0, report
+    bad = subprocess.run([sys.executable, str(REPO / "scripts" / "evaluate.py"), "--policy", "scripted",
+                          "--robot", "kuka"], capture_output=True, text=True, cwd=REPO, timeout=60)
+    assert bad.returncode != 0 and "panda" in bad.stderr and "ur5" in bad.stderr
 
 
 def test_cli_help():
