@@ -52,15 +52,45 @@ ENV_OPTIONS = (
 
 
 def add_env_arguments(parser, default_note: str = "the env default") -> None:
-    """Add the :data:`ENV_OPTIONS` (all default ``None``: ``default_note``) to an argparse parser."""
+    """Add the :data:`ENV_OPTIONS` (all default ``None``: ``default_note``) and ``--env-kwargs
+    KEY=VALUE ...`` (any other ``gym.make`` keyword, values as Python literals) to an argparse parser."""
     for option, _, choices, text in ENV_OPTIONS:
         parser.add_argument(option, choices=list(choices), default=None, help=f"{text} (None: {default_note})")
+    parser.add_argument("--env-kwargs", nargs="+", metavar="KEY=VALUE", default=None,
+                        help="other gym.make keyword arguments, values as Python literals, e.g. blend_time=0.2 "
+                             "fade_radius=0.0 (the residual ids)")
+
+
+def parse_env_kwargs(items) -> dict:
+    """``["blend_time=0.2", "robot='ur5'"]`` → ``{"blend_time": 0.2, "robot": "ur5"}``.
+
+    Values are Python literals (``ast.literal_eval``); a value that is not one is kept as a
+    string (``robot=ur5``). Raises ``ValueError`` on an item without ``=`` or a bad key.
+    """
+    import ast
+
+    out = {}
+    for item in items or []:
+        key, sep, text = item.partition("=")
+        key, text = key.strip(), text.strip()
+        if not sep or not key.isidentifier():
+            raise ValueError(f"--env-kwargs expects KEY=VALUE with KEY a Python name, got {item!r}")
+        try:
+            out[key] = ast.literal_eval(text)
+        except (ValueError, SyntaxError):
+            out[key] = text
+    return out
 
 
 def env_kwargs_from_args(args) -> dict:
-    """The ``gym.make`` keyword arguments set on the command line (options left at ``None`` are omitted)."""
-    return {key: getattr(args, option[2:].replace("-", "_")) for option, key, _, _ in ENV_OPTIONS
-            if getattr(args, option[2:].replace("-", "_")) is not None}
+    """The ``gym.make`` keyword arguments set on the command line: ``--env-kwargs`` first, then the
+    :data:`ENV_OPTIONS` (options left at ``None`` are omitted)."""
+    out = parse_env_kwargs(getattr(args, "env_kwargs", None))
+    for option, key, _, _ in ENV_OPTIONS:
+        value = getattr(args, option[2:].replace("-", "_"))
+        if value is not None:
+            out[key] = value
+    return out
 
 
 def make_env(env_id: str, env_kwargs: dict | None = None) -> gym.Env:

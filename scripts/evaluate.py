@@ -62,7 +62,10 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit("--episodes must be >= 1")
     from policies.evaluation import RandomPolicy, env_kwargs_from_args, evaluate_policy, make_env, resolve_env_id
 
-    overrides = env_kwargs_from_args(args)
+    try:
+        overrides = env_kwargs_from_args(args)
+    except ValueError as exc:
+        raise SystemExit(f"error: {exc}") from None
 
     if args.model is not None:
         from policies.sb3 import load_model, make_env_for_model, read_config, set_torch_threads

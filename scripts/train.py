@@ -113,7 +113,10 @@ def main(argv: list[str] | None = None) -> int:
     from policies.sb3 import train
 
     env_id = resolve_env_id(args.env)
-    env_kwargs = env_kwargs_from_args(args)
+    try:
+        env_kwargs = env_kwargs_from_args(args)
+    except ValueError as exc:
+        raise SystemExit(f"error: {exc}") from None
     out = args.out or f"runs/{args.algo}_{env_id.split('/')[-1]}_s{args.seed}"
     formats = ["csv"] if args.quiet else ["stdout", "csv"]
     if not args.no_tensorboard:

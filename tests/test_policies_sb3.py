@@ -189,6 +189,19 @@ def test_evaluate_cli_passes_env_options_to_the_env():
     assert bad.returncode != 0 and "panda" in bad.stderr and "ur5" in bad.stderr
 
 
+def test_env_kwargs_option_parses_literals_and_rejects_bad_items():
+    import argparse
+
+    from policies.evaluation import add_env_arguments, env_kwargs_from_args
+
+    parser = argparse.ArgumentParser()
+    add_env_arguments(parser)
+    args = parser.parse_args(["--robot", "ur5", "--env-kwargs", "blend_time=0.2", "observe_base=False", "solver=daqp"])
+    assert env_kwargs_from_args(args) == {"blend_time": 0.2, "observe_base": False, "solver": "daqp", "robot": "ur5"}
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        env_kwargs_from_args(parser.parse_args(["--env-kwargs", "blend_time"]))
+
+
 def test_cli_help():
     for script in ("train.py", "evaluate.py"):
         proc = subprocess.run([sys.executable, str(REPO / "scripts" / script), "--help"], capture_output=True,
