@@ -44,6 +44,7 @@ Usage::
 
     python scripts/demo_reach_gaze_avoid.py --sim kinematic --out results/demo
     python scripts/demo_reach_gaze_avoid.py --sim pybullet --out results/demo_pb --gif
+    python scripts/demo_reach_gaze_avoid.py --sim pybullet --robot ur5 --out results/demo_ur5
 
 writes ``DIR/<variant>.png`` (minimum robot–obstacle distance with d_s, reach
 error, gaze angle error vs time; shaded while the router/policy detours) and
@@ -53,7 +54,7 @@ time within 1 cm, else null), ``solver_failures``, ``success`` (never closer
 than d_s − 5 mm, finally within 1 cm and 1°, no failed solve; with PyBullet
 also the env's ``is_success`` and no collision) and ``detours``. The PyBullet
 path adds ``joint_tracking_error_rad`` (largest ‖q_ref − q‖∞ of the run),
-``collisions``, ``seed``, ``env_id`` and ``steps``, and with ``--gif`` writes
+``collisions``, ``seed``, ``env_id``, ``robot`` and ``steps``, and with ``--gif`` writes
 ``DIR/<variant>.gif`` (the env's 320×240 ``rgb_array`` frames, the reset
 frame and one per env step, 10 fps). The exit code is 0 only if every variant
 succeeds.
@@ -185,8 +186,10 @@ def run_variant(name: str, duration: float, dt: float, progress: bool = False) -
     return VariantResult(t, d, e, g, log_mode, summary)
 
 
-def run_env_variant(name: str, duration: float, seed: int = 0, gif: Path | None = None) -> VariantResult:
-    """Run one variant as an episode of the Gymnasium env in PyBullet, driven by the scripted policy.
+def run_env_variant(name: str, duration: float, seed: int = 0, gif: Path | None = None,
+                    robot: str = "panda") -> VariantResult:
+    """Run one variant as an episode of the Gymnasium env in PyBullet (``robot``: ``"panda"`` or
+    ``"ur5"``), driven by the scripted policy.
 
     Logged per env step (t = step index × ``env.unwrapped.dt``, from the reset observation at t = 0):
     the env's ``min_distance_m``, ``reach_error_m``, ``gaze_error_deg``, ``tracking_error_rad`` and the
@@ -204,7 +207,7 @@ def run_env_variant(name: str, duration: float, seed: int = 0, gif: Path | None 
     env_id = ENV_MOVING if moving else ENV_STATIC
     steps = max(1, int(round(duration / ENV_DT)))
     gym.register_envs(envs)
-    env = gym.make(env_id, mode=mode, render_mode="rgb_array" if gif is not None else None,
+    env = gym.make(env_id, robot=robot, mode=mode, render_mode="rgb_array" if gif is not None else None,
                    distance_threshold=REACH_TOLERANCE, gaze_threshold_deg=GAZE_TOLERANCE_DEG, max_episode_steps=steps)
     try:
         dt = env.unwrapped.dt
@@ -252,6 +255,7 @@ def run_env_variant(name: str, duration: float, seed: int = 0, gif: Path | None 
         "collisions": int(collisions),
         "seed": int(seed),
         "env_id": env_id,
+        "robot": robot,
         "steps": len(infos) - 1,
     }
     if gif is not None:
@@ -312,14 +316,18 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     parser.add_argument("--progress", action="store_true", help="--sim kinematic: show a progress bar per variant")
     parser.add_argument("--gif", action="store_true", help="with --sim pybullet: also write DIR/<variant>.gif")
+    parser.add_argument("--robot", choices=["panda", "ur5"], default="panda",
+                        help="with --sim pybullet: the env's robot (the kinematic demo is the Panda's)")
     args = parser.parse_args(argv)
+    if args.robot != "panda" and args.sim != "pybullet":
+        parser.error("--robot ur5 needs --sim pybullet (the kinematic demo's scene is built for the Panda)")
     args.out.mkdir(parents=True, exist_ok=True)
     tic = time.perf_counter()
     summary, results = {}, {}
     for name in args.variant or VARIANTS:
         gif = args.out / f"{name}.gif" if (args.gif and args.sim == "pybullet") else None
         if args.sim == "pybullet":
-            res = run_env_variant(name, args.duration, seed=args.seed, gif=gif)
+            res = run_env_variant(name, args.duration, seed=args.seed, gif=gif, robot=args.robot)
         else:
             res = run_variant(name, args.duration, args.dt, args.progress)
         results[name] = res

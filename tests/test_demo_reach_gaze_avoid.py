@@ -60,7 +60,7 @@ def test_figures_are_written(tmp_path):
     assert png.is_file() and png.stat().st_size > 20_000
 
 
-PYBULLET_KEYS = KEYS | {"joint_tracking_error_rad", "detours", "collisions", "seed", "env_id", "steps"}
+PYBULLET_KEYS = KEYS | {"joint_tracking_error_rad", "detours", "collisions", "seed", "env_id", "robot", "steps"}
 # Largest ‖q_ref − q‖∞ over the episode. Measured (seed 0, default env rates: 200 Hz physics, 20 Hz QP):
 # 0.019 rad in static_strict and in moving_strict; the bound leaves 2.5× margin.
 TRACKING_BOUND_RAD = 0.05
@@ -108,3 +108,15 @@ def test_pybullet_moving_strict_episode_succeeds_and_writes_a_gif(tmp_path):
     with Image.open(tmp_path / "moving_strict.gif") as gif:
         assert gif.n_frames > 5  # reset frame + one per env step (Pillow may merge identical ones)
         assert gif.size == (320, 240)
+
+
+def test_pybullet_demo_runs_on_the_ur5_and_the_kinematic_one_refuses_it(tmp_path):
+    """--robot ur5 --sim pybullet: the same success and d_s semantics on the UR5's avoid scene."""
+    pytest.importorskip("pybullet")
+    demo = load_demo()
+    result = demo.main(["--sim", "pybullet", "--robot", "ur5", "--out", str(tmp_path), "--variant", "static_soft",
+                        "--no-plots"])
+    check_pybullet_summary(result["summary"]["static_soft"], "TaskStack/ReachGazeAvoid-v0")
+    assert result["summary"]["static_soft"]["robot"] == "ur5"
+    with pytest.raises(SystemExit):
+        demo.main(["--sim", "kinematic", "--robot", "ur5", "--out", str(tmp_path)])
