@@ -333,11 +333,9 @@ class TaskStackEnv(gym.Env):
         parts = [hand, hand_vel, q, v]
         gaze_err = 0.0
         if self.gaze is not None:
-            saved = self.gaze.target
-            self.gaze.set_gaze_target(self.scene.inspect)  # the error is measured against the real point
-            gaze_err = self.gaze.gaze_angle(kin)
+            # The error is measured against the inspection point, not the (offset) target the camera aims at.
+            gaze_err = self.gaze.gaze_angle(kin, self.scene.inspect)
             _, axis, _ = self.gaze.camera_pose(kin)
-            self.gaze.set_gaze_target(saved)
             parts += [self.scene.inspect, axis, [gaze_err]]
         min_d = np.inf
         if self.panel is not None:

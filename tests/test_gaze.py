@@ -141,3 +141,19 @@ def test_gaze_term_equals_a_direction_task_aimed_along_the_line_of_sight(robot, 
         np.testing.assert_allclose(term.b, expected.b, atol=1e-10)
         np.testing.assert_allclose(term.error, expected.error, atol=1e-12)
         np.testing.assert_allclose(term.error_rate, expected.error_rate, atol=1e-12)
+
+
+def test_gaze_angle_to_another_point_leaves_the_target_alone(panda):
+    """``gaze_angle(kin, point)`` measures the axis against any point (the env's inspection point while
+    the camera aims at an offset one) and equals the angle after aiming at it; the target is not touched."""
+    kin = panda.update(START["panda"])
+    aimed = ts.GazeTask(panda, GAZE_POINT["panda"], name="gaze")
+    aimed.set_gaze_target(GAZE_POINT["panda"], velocity=[0.0, 0.1, 0.0])
+    other = np.asarray(GAZE_POINT["panda"]) + [0.2, -0.1, 0.0]
+    angle = aimed.gaze_angle(kin, other)
+    np.testing.assert_array_equal(aimed.target, GAZE_POINT["panda"])
+    np.testing.assert_array_equal(aimed.target_velocity, [0.0, 0.1, 0.0])  # and its velocity
+    assert angle == pytest.approx(ts.GazeTask(panda, other, name="g2").gaze_angle(kin), abs=1e-12)
+    assert abs(angle - aimed.gaze_angle(kin)) > 1e-3
+    with pytest.raises(ValueError, match="gaze point"):
+        aimed.gaze_angle(kin, [np.nan, 0.0, 0.0])

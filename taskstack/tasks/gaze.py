@@ -104,6 +104,11 @@ class GazeTask(DirectionTask):
         """The point looked at (m, in A)."""
         return self._target.copy()
 
+    @property
+    def target_velocity(self) -> np.ndarray:
+        """Velocity of the point looked at (m/s, in A)."""
+        return self._target_velocity.copy()
+
     def camera_pose(self, kin: Kinematics) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(o_C (m), optical axis in A, ȯ_C (m/s)) at the current state."""
         fs = kin.frame(self.frame_id)
@@ -114,18 +119,20 @@ class GazeTask(DirectionTask):
         origin_velocity = rot.dot(fs.velocity[:3]) + cross(omega_w, offset)
         return origin, rot.dot(self.axis), origin_velocity
 
-    def line_of_sight(self, kin: Kinematics) -> tuple[np.ndarray, float]:
-        """Unit vector from the camera origin to the target, and the distance (m)."""
+    def line_of_sight(self, kin: Kinematics, point=None) -> tuple[np.ndarray, float]:
+        """Unit vector from the camera origin to ``point`` (m, in A; default the target), and the distance (m)."""
+        target = self._target if point is None else as_vector("gaze point", point, 3)
         origin, _, _ = self.camera_pose(kin)
-        delta = self._target - origin
+        delta = target - origin
         dist = float(np.linalg.norm(delta))
         if dist < 1e-6:
-            raise InvalidParameterError(f"gaze target {self._target} coincides with the camera origin {origin}")
+            raise InvalidParameterError(f"gaze point {target} coincides with the camera origin {origin}")
         return delta / dist, dist
 
-    def gaze_angle(self, kin: Kinematics) -> float:
-        """Angle between the optical axis and the line of sight to the target (rad)."""
-        u, _ = self.line_of_sight(kin)
+    def gaze_angle(self, kin: Kinematics, point=None) -> float:
+        """Angle (rad) between the optical axis and the line of sight to ``point`` (m, in A; default
+        the target): how far the camera looks off a point, whatever it is currently aimed at."""
+        u, _ = self.line_of_sight(kin, point)
         _, axis, _ = self.camera_pose(kin)
         return float(np.arccos(np.clip(axis.dot(u), -1.0, 1.0)))
 
