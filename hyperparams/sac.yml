@@ -44,3 +44,13 @@ TaskStack/ReachGazeAvoidMoving-v0:
   <<: *taskstack-sac
   n_timesteps: !!float 3e5
   n_envs: 2
+
+# The residual agent (policies.residual: SAC corrects the scripted policy's action; the README's
+# flagship). No HER: relabelling the goal would change the scripted action the stored correction
+# was added to. Needs `--gym-packages policies.residual` (which also registers the TaskStack ids).
+TaskStackResidual/ReachGazeAvoid-v0:
+  <<: *taskstack-sac
+  n_timesteps: !!float 2e5
+  buffer_size: 200000
+  replay_buffer_class: null
+  replay_buffer_kwargs: "dict()"
