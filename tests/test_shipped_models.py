@@ -24,7 +24,8 @@ TOLERANCE = 0.06
 
 
 def test_the_flagship_model_is_shipped():
-    """The README's flagship (SAC + HER, references action mode, ReachGazeAvoid-v0) is in the repository."""
+    """The README's flagship (SAC correcting the scripted policy on ReachGazeAvoid-v0) and the best pure
+    SAC + HER agent (references action mode) are in the repository."""
     names = [p.name for p in SHIPPED]
     assert "sac_rga_residual" in names and "sac_rga_refs" in names, names
     for folder in SHIPPED:
