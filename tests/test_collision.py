@@ -500,6 +500,28 @@ def test_distance_and_reports(panda):
     assert all(r.distance >= term.influence_distance for r in reports if not r.active)
 
 
+def test_evaluation_is_reused_at_the_same_state_and_redone_when_anything_moves(panda, monkeypatch):
+    """An update at an unchanged (q, v) reuses the last evaluation (the env measures the robot for its
+    observation, then again for the next control step); a new q, v or obstacle pose redoes it."""
+    rng = np.random.default_rng(4)
+    obstacles = scene_near_hand(panda, rng, Q0)
+    term = CollisionDistance(panda, obstacles, self_collision=True)
+    calls = []
+    narrow = term._narrow
+    monkeypatch.setattr(term, "_narrow", lambda idx: calls.append(1) or narrow(idx))
+    v = np.full(panda.nv, 0.1)
+    first = term.compute(panda.update(Q0, v))
+    n = len(calls)
+    assert n >= 1
+    again = term.compute(panda.update(Q0.copy(), v.copy()))  # a new update, the same state
+    assert len(calls) == n and again.C is first.C
+    moved = term.compute(panda.update(Q0, 1.01 * v))
+    assert len(calls) == n + 1 and not np.array_equal(moved.lower, first.lower)
+    obstacles[0].set_pose(position=obstacles[0].position + [0.0, 0.0, 0.01])
+    term.compute(panda.update(Q0, 1.01 * v))
+    assert len(calls) == n + 2
+
+
 def test_term_is_usable_hard_in_a_level_and_soft(panda):
     """The same rows work as a hard constraint, as level 1 of the strict hierarchy and in soft mode; with a
     reachable target behind the obstacle, the hard and level-1 rows hold at the solution."""

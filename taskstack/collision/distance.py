@@ -658,8 +658,10 @@ class CollisionDistance(InequalityTerm):
         return ids, d, n, wa, wb, fb
 
     def _evaluate(self, kin: Kinematics) -> _Evaluation:
-        # The cache holds the Kinematics object itself (not its id, which Python may reuse).
-        key = (kin.update_count, sum([o.version for o in self.obstacles]))
+        # Keyed on the state itself: an update at the same (q, v) (an env measuring the robot for its
+        # observation, then again for the next control step) reuses the evaluation. The cache holds
+        # the Kinematics object (not its id, which Python may reuse); obstacle versions only grow.
+        key = (kin.q.tobytes(), kin.v.tobytes(), sum([o.version for o in self.obstacles]))
         if kin is self._cache_kin and key == self._cache_key:
             return self._cache
         self._cache_kin = kin
