@@ -36,8 +36,7 @@ class RobotSetup:
             where looking down at a point on the table is feasible from the goal.
         lateral: Unit vector (world) from the start towards the avoid scenes' goals (either sign).
         width: Unit vector (world) along the panel's width, horizontal and ⟂ ``lateral``.
-        panel_shift: Offset (m) of the avoid scenes' panel along ``width`` from the start→goal segment
-            (a long forearm that sweeps over the panel's inner end needs it moved outwards).
+        panel_shift: Offset (m) of the avoid scenes' panel along ``width`` from the start→goal segment.
         panel_height: Panel height (m) in the avoid scenes.
         sides: Signs of ``lateral`` the avoid scenes' goals are drawn from (one per episode).
         panel_fraction: Where the panel stands on the start→goal segment (fraction of the way).
