@@ -101,6 +101,30 @@ def test_different_seeds_give_different_scenes(env_id):
     assert not np.allclose(*goals)
 
 
+@pytest.mark.parametrize("robot", ["panda", "ur5"])
+def test_avoid_goals_are_reachable_and_the_panel_stands_between(robot):
+    """Avoid scenes on 200 seeds: goals inside the workspace box and well within the arm's reach (the
+    UR5's on its −y side only), the panel's centre between the start and the goal along ``lateral``."""
+    import taskstack as ts
+    from envs.scenes import ROBOT_SETUPS, SCENARIOS, sample_scene
+
+    setup = ROBOT_SETUPS[robot]
+    model = ts.load_robot(robot)
+    start = model.update(np.asarray(setup.q0)).frame(model.frame_id(setup.hand)).position
+    lateral = np.asarray(setup.lateral)
+    rng = np.random.default_rng(0)
+    sides = set()
+    for _ in range(200):
+        scene = sample_scene(SCENARIOS["reach_gaze_avoid"], setup, start, rng)
+        assert np.all(scene.goal >= setup.low) and np.all(scene.goal <= setup.high)
+        assert np.linalg.norm(scene.goal[:2]) < 0.78  # UR5 reach ~0.85 m, Panda ~0.85 m
+        along = (scene.goal - start).dot(lateral)
+        sides.add(np.sign(along))
+        panel = (scene.panel_centre - start).dot(lateral) / along
+        assert 0.4 < panel < 0.65
+    assert sides == ({-1.0} if robot == "ur5" else {-1.0, 1.0})
+
+
 @pytest.mark.parametrize("env_id", IDS)
 def test_a_thousand_random_steps_stay_finite_inside_the_spaces(env_id):
     """1000 random actions (reset on termination/truncation): no error, no NaN, observations inside their space,
