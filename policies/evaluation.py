@@ -146,6 +146,39 @@ def _stat(values, fn) -> float | None:
     return _float(fn(values)) if len(values) else None
 
 
+def record_episode(policy, env: gym.Env, seed: int, deterministic: bool = True) -> tuple[list[np.ndarray], dict]:
+    """Run one seeded episode of ``policy`` and keep every frame (for a GIF or a video).
+
+    Args:
+        policy: As in :func:`evaluate_policy` (SB3-style ``predict``).
+        env: An env made with ``render_mode="rgb_array"`` (not closed here).
+        seed: ``env.reset(seed=seed)``; the same seed gives the scene :func:`evaluate_policy` meets as
+            its episode ``seed − SEED``.
+        deterministic: Passed to ``predict``.
+
+    Returns:
+        ``(frames, info)``: the (H, W, 3) uint8 frames (the reset frame, then one per env step, i.e.
+        one per ``env.unwrapped.dt`` of simulated time) and the last step's ``info``.
+
+    Raises:
+        ValueError: an env without ``render_mode="rgb_array"``.
+    """
+    if env.render_mode != "rgb_array":
+        raise ValueError(f"record_episode needs an env made with render_mode='rgb_array', not {env.render_mode!r}")
+    obs, info = env.reset(seed=int(seed))
+    if hasattr(policy, "reset"):
+        policy.reset()
+    frames = [env.render()]
+    state, n, done = None, 0, False
+    while not done:
+        action, state = policy.predict(obs, state=state, episode_start=np.array([n == 0]), deterministic=deterministic)
+        obs, _, terminated, truncated, info = env.step(action)
+        frames.append(env.render())
+        n += 1
+        done = terminated or truncated
+    return frames, info
+
+
 def evaluate_policy(policy, env_id: str, n_episodes: int = 50, seed: int = 1000, env_kwargs: dict | None = None,
                     deterministic: bool = True, progress: bool = False, env: gym.Env | None = None) -> dict[str, Any]:
     """Run ``n_episodes`` seeded episodes of ``policy`` and summarize them.

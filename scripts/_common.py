@@ -14,3 +14,17 @@ def json_safe(obj):
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
     return obj
+
+
+def write_gif(frames, path, fps: float = 10.0) -> None:
+    """Write (H, W, 3) uint8 frames as a looping animated GIF at ``fps`` frames per second (needs Pillow)."""
+    import numpy as np
+
+    try:
+        from PIL import Image
+    except ImportError as exc:  # pragma: no cover - Pillow comes with the [scripts] and [test] extras
+        raise SystemExit("writing a GIF needs Pillow: pip install pillow (or the project's [scripts] extra)") from exc
+    if not len(frames):
+        raise ValueError("no frames to write")
+    images = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
+    images[0].save(path, save_all=True, append_images=images[1:], duration=int(round(1000.0 / fps)), loop=0)

@@ -73,6 +73,9 @@ import numpy as np
 
 import taskstack as ts
 from policies.scripted import SphereRegion, ViaPointRouter
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import write_gif  # noqa: E402
 from taskstack.collision import CollisionDistance, Obstacle
 
 VARIANTS = ("static_strict", "static_soft", "moving_strict", "moving_soft")
@@ -259,10 +262,7 @@ def run_env_variant(name: str, duration: float, seed: int = 0, gif: Path | None 
         "steps": len(infos) - 1,
     }
     if gif is not None:
-        from PIL import Image
-
-        images = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
-        images[0].save(gif, save_all=True, append_images=images[1:], duration=100, loop=0)
+        write_gif(frames, gif, fps=1.0 / dt)
     router_mode = ["direct" if m == "direct" else "detour" for m in modes]
     return VariantResult(t, d, e, g, router_mode, summary, detour_label="policy: reference over the panel")
 

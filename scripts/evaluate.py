@@ -17,6 +17,11 @@ Examples::
     python scripts/evaluate.py --policy scripted --env ReachGazeAvoid-v0 --episodes 50 --json
     python scripts/evaluate.py --policy random --env ReachGazeAvoid-v0 --episodes 50 --json
     python scripts/evaluate.py --model runs/sac_rga/best_model.zip --episodes 50 --out results/sac_rga.json
+    python scripts/evaluate.py --model models/sac_rga_residual/model.zip --episodes 50 --gif results/residual.gif
+
+``--gif FILE`` also records the first episode (seed ``--seed``, the same scene as the report's
+first) from the env's headless ``rgb_array`` renderer: one frame per env step, played in real
+time (needs Pillow).
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 
 class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
@@ -34,6 +40,23 @@ def _shapes(space):
     """Shapes of a (Dict) space: bounds may change between versions of an env, the layout may not."""
     sub = getattr(space, "spaces", None)
     return {k: _shapes(v) for k, v in sub.items()} if isinstance(sub, dict) else tuple(space.shape)
+
+
+def _record_gif(policy, env_id: str, env_kwargs: dict, seed: int, deterministic: bool, path: Path) -> dict:
+    """Record episode ``seed`` with an ``rgb_array`` env and write it to ``path``; returns a summary."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from _common import write_gif
+    from policies.evaluation import make_env, record_episode
+
+    env = make_env(env_id, dict(env_kwargs, render_mode="rgb_array"))
+    try:
+        frames, info = record_episode(policy, env, seed, deterministic)
+        dt = float(env.unwrapped.dt)
+    finally:
+        env.close()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_gif(frames, path, fps=1.0 / dt)
+    return {"path": str(path), "seed": int(seed), "frames": len(frames), "is_success": bool(info.get("is_success"))}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -53,6 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=1, help="torch threads for --model (<= 0: torch's default)")
     p.add_argument("--json", action="store_true", help="print only the JSON report (no progress bar, no summary)")
     p.add_argument("--out", default=None, help="also write the JSON report to this file")
+    p.add_argument("--gif", type=Path, default=None, help="also record the first episode as an animated GIF")
     return p
 
 
@@ -99,10 +123,10 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         env.close()
     report = {"policy": name, **report}
+    if args.gif is not None:
+        report["gif"] = _record_gif(policy, env_id, env_kwargs, args.seed, not args.stochastic, args.gif)
     text = json.dumps(report, indent=None if args.json else 2, allow_nan=False)
     if args.out:
-        from pathlib import Path
-
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
     if args.json:
@@ -119,6 +143,10 @@ def main(argv: list[str] | None = None) -> int:
               f"{'n/a' if err is None else f'{err:.3f} m'} (mean)")
         if args.out:
             print(f"  report written to {args.out}")
+        if args.gif is not None:
+            g = report["gif"]
+            print(f"  episode {g['seed']} recorded to {g['path']} ({g['frames']} frames, "
+                  f"{'success' if g['is_success'] else 'no success'})")
     return 0
 
 

@@ -189,6 +189,34 @@ def test_evaluate_cli_passes_env_options_to_the_env():
     assert bad.returncode != 0 and "panda" in bad.stderr and "ur5" in bad.stderr
 
 
+def test_evaluate_cli_records_the_first_episode_as_a_gif(tmp_path):
+    """``--gif``: one frame at reset and one per env step of episode ``--seed``, the same episode as the report's first."""
+    from PIL import Image
+
+    gif = tmp_path / "scripted.gif"
+    proc = subprocess.run([sys.executable, str(REPO / "scripts" / "evaluate.py"), "--policy", "scripted", "--env",
+                           "ReachGazeAvoid-v0", "--episodes", "1", "--seed", "1000", "--json", "--gif", str(gif)],
+                          capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout)
+    assert report["gif"]["frames"] == report["episode_steps"][0] + 1
+    assert report["gif"]["is_success"] == report["episode_success"][0]
+    with Image.open(gif) as im:
+        assert im.size == (320, 240) and im.n_frames > 5  # Pillow may merge identical frames
+        assert im.info["duration"] == 100  # 0.1 s per env step: real time
+
+
+def test_record_episode_needs_an_rgb_array_env():
+    from policies.evaluation import record_episode
+
+    env = gym.make("TaskStack/Reach-v0")
+    try:
+        with pytest.raises(ValueError, match="rgb_array"):
+            record_episode(RandomPolicy(env), env, seed=0)
+    finally:
+        env.close()
+
+
 def test_env_kwargs_option_parses_literals_and_rejects_bad_items():
     import argparse
 
