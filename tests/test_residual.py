@@ -138,3 +138,25 @@ def test_the_correction_fades_to_zero_at_the_goal():
         env.close()
     with pytest.raises(ValueError, match="fade_radius"):
         gym.make(ID, fade_radius=-0.1)
+
+
+def test_residual_env_passes_both_env_checkers():
+    """Gymnasium's and SB3's checkers accept the wrapper (its observation space grew by the scripted action)."""
+    import warnings
+
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    env = gym.make(ID)
+    try:
+        wrapper = env.env
+        while not isinstance(wrapper, residual.ResidualScriptedEnv):
+            wrapper = wrapper.env
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", category=UserWarning)  # the checkers' complaints fail the test,
+            # except Gymnasium's notice that this is a wrapper (it is one by design)
+            warnings.filterwarnings("ignore", message=".*different from the unwrapped version")
+            check_env(wrapper, skip_render_check=True)
+            sb3_check_env(wrapper, warn=True, skip_render_check=True)
+    finally:
+        env.close()
