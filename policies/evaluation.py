@@ -146,6 +146,26 @@ def _stat(values, fn) -> float | None:
     return _float(fn(values)) if len(values) else None
 
 
+def run_episode(policy, env: gym.Env, seed: int, deterministic: bool = True, on_reset=None):
+    """Yield ``(reward, info)`` after every step of one episode of ``policy`` from ``env.reset(seed=seed)``.
+
+    The one episode loop of :func:`evaluate_policy` and :func:`record_episode`: resets the policy
+    (if it has ``reset``), calls its SB3-style ``predict`` with ``episode_start`` on the first step,
+    and stops after the step that terminates or truncates. ``on_reset()`` runs right after the reset.
+    """
+    obs, _ = env.reset(seed=int(seed))
+    if hasattr(policy, "reset"):
+        policy.reset()
+    if on_reset is not None:
+        on_reset()
+    state, first, done = None, True, False
+    while not done:
+        action, state = policy.predict(obs, state=state, episode_start=np.array([first]), deterministic=deterministic)
+        obs, reward, terminated, truncated, info = env.step(action)
+        first, done = False, terminated or truncated
+        yield float(reward), info
+
+
 def record_episode(policy, env: gym.Env, seed: int, deterministic: bool = True) -> tuple[list[np.ndarray], dict]:
     """Run one seeded episode of ``policy`` and keep every frame (for a GIF or a video).
 
@@ -165,17 +185,9 @@ def record_episode(policy, env: gym.Env, seed: int, deterministic: bool = True) 
     """
     if env.render_mode != "rgb_array":
         raise ValueError(f"record_episode needs an env made with render_mode='rgb_array', not {env.render_mode!r}")
-    obs, info = env.reset(seed=int(seed))
-    if hasattr(policy, "reset"):
-        policy.reset()
-    frames = [env.render()]
-    state, n, done = None, 0, False
-    while not done:
-        action, state = policy.predict(obs, state=state, episode_start=np.array([n == 0]), deterministic=deterministic)
-        obs, _, terminated, truncated, info = env.step(action)
+    frames, info = [], {}
+    for _, info in run_episode(policy, env, seed, deterministic, on_reset=lambda: frames.append(env.render())):
         frames.append(env.render())
-        n += 1
-        done = terminated or truncated
     return frames, info
 
 
@@ -221,19 +233,11 @@ def evaluate_policy(policy, env_id: str, n_episodes: int = 50, seed: int = 1000,
     try:
         for i in episodes:
             ep_seed = int(seed) + i
-            obs, info = env.reset(seed=ep_seed)
-            if hasattr(policy, "reset"):
-                policy.reset()
-            state, ret, n, collided = None, 0.0, 0, False
-            done = False
-            while not done:
-                action, state = policy.predict(obs, state=state, episode_start=np.array([n == 0]),
-                                               deterministic=deterministic)
-                obs, reward, terminated, truncated, info = env.step(action)
-                ret += float(reward)
+            ret, n, collided, info = 0.0, 0, False, {}
+            for reward, info in run_episode(policy, env, ep_seed, deterministic):
+                ret += reward
                 n += 1
                 collided = collided or bool(info.get("collision", False))
-                done = terminated or truncated
             successes.append(bool(info.get("is_success", False)))
             returns.append(ret)
             steps.append(n)

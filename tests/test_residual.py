@@ -13,6 +13,13 @@ from policies.scripted import ScriptedPolicy  # noqa: E402
 ID = "TaskStackResidual/ReachGazeAvoid-v0"
 
 
+def _wrapper(env) -> residual.ResidualScriptedEnv:
+    """The ResidualScriptedEnv inside what ``gym.make`` returns (under TimeLimit and OrderEnforcing)."""
+    while not isinstance(env, residual.ResidualScriptedEnv):
+        env = env.env
+    return env
+
+
 def test_zero_correction_is_the_scripted_policy():
     """With a zero agent action every executed action equals the scripted policy's, step for step."""
     env = gym.make(ID)
@@ -83,9 +90,7 @@ def test_the_correction_is_scaled_and_can_overrule_the_phase():
         action[6:] = [-1.0, -1.0, 1.0]  # scripted scores are +1/-1/-1: a correction of ±2 flips them
         obs, *_ , info = env.step(action)
         assert info["phase"] == u.phases[2]
-        wrapper = env.env  # TimeLimit -> ResidualScriptedEnv
-        while not isinstance(wrapper, residual.ResidualScriptedEnv):
-            wrapper = wrapper.env
+        wrapper = _wrapper(env)
         np.testing.assert_allclose(wrapper.scale[:6], [0.3] * 3 + [0.5] * 3)
     finally:
         env.close()
@@ -109,9 +114,7 @@ def test_the_correction_fades_to_zero_at_the_goal():
     """Executed action = scripted + min(1, d / r_fade) · scale · correction, d the hand–goal distance."""
     env = gym.make(ID)
     try:
-        wrapper = env.env
-        while not isinstance(wrapper, residual.ResidualScriptedEnv):
-            wrapper = wrapper.env
+        wrapper = _wrapper(env)
         executed = []
         inner_step = wrapper.env.step
 
@@ -149,9 +152,7 @@ def test_residual_env_passes_both_env_checkers():
 
     env = gym.make(ID)
     try:
-        wrapper = env.env
-        while not isinstance(wrapper, residual.ResidualScriptedEnv):
-            wrapper = wrapper.env
+        wrapper = _wrapper(env)
         with warnings.catch_warnings():
             warnings.simplefilter("error", category=UserWarning)  # the checkers' complaints fail the test,
             # except Gymnasium's notice that this is a wrapper (it is one by design)
