@@ -23,11 +23,10 @@ How the equality locks are kept — **nullspace parametrization**. Locks are
 often rank-deficient (three task points give 9 rows on 6 joints; a level can
 use every DoF), which makes them degenerate equality constraints for a QP
 solver. Instead the stack keeps ``x = x̂ + Z z`` with ``Z`` an orthonormal
-basis of the nullspace of every locked row so far: after level k, the SVD
-``(M_k Z) = U Σ Vᵀ`` (``M_k`` the level's weighted rows; computed from the
-eigen-decomposition of the Gram matrix ``(M_k Z)ᵀ(M_k Z)``, which the QP
-needs anyway) splits V into the rank part and the rest, and
-``Z ← Z V_null``. Rank is decided by ``σ > rank_tol · max(1, σ_max)``. Then
+basis of the nullspace of every locked row so far: after level k, a
+column-pivoted QR of the level's weighted rows on z, ``(M_k Z)ᵀ = Q R Pᵀ``,
+splits Q into the rank part and the rest, and ``Z ← Z Q_null``. Rank is
+decided by ``|R_jj| > rank_tol · max(1, |R_11|)``. Then
 
 * the locks hold by construction (no equality rows reach the solver, so
   rank deficiency cannot make a solve fail),
@@ -51,9 +50,9 @@ import math
 from dataclasses import dataclass, field
 from typing import Iterable, NamedTuple, Sequence
 
-import eigenpy
 import numpy as np
 
+from ._kernels import advance, equality_level, level_normal_equations, rows_in_free_space
 from ._validation import as_scalar
 from .constraints import LinearInequality
 from .exceptions import InvalidParameterError
@@ -183,7 +182,7 @@ class TaskStack:
             ``1e-3^(k−1)``: each level 1000× below the one above.
         solver: qpsolvers name or back-end (``"proxqp"`` default).
         epsilon: Regularization ε on ‖q̈‖² in every QP.
-        rank_tol: Relative singular-value threshold of the lock rank.
+        rank_tol: Relative threshold of the lock rank, on the pivots of its QR (≈ singular values).
         **settings: Back-end settings (e.g. ``eps_abs``).
 
     Raises:
@@ -487,32 +486,19 @@ class TaskStack:
         return [status if ok else SolveStatus.NON_FINITE_INPUT for ok in finite]
 
     @staticmethod
-    def _stack_rows(Ch, lh, uh, G_blocks, h_blocks, n, nv, Z=None, x_hat=None):
-        """Stack hard rows (in x or z space) and one-sided rows into ``lo ≤ C y ≤ hi``."""
+    def _stack_rows(Ch, lh, uh, G_blocks, h_blocks, n, nv):
+        """Soft mode's rows on ``y = (q̈, s)``: hard rows (padded with zero slack columns) and the
+        one-sided blocks ``G y ≤ h``, as ``lo ≤ C y ≤ hi``."""
         Cs, los, his = [], [], []
         if Ch is not None:
-            if n == nv and Z is None and x_hat is None:
-                Cs.append(Ch)  # x space, no slack columns
-                los.append(lh)
-                his.append(uh)
+            if n == nv:
+                Cs.append(Ch)
             else:
-                nz = nv if Z is None else Z.shape[1]
-                if n == nz:  # no slack columns
-                    Cz = Ch if Z is None else Ch.dot(Z)
-                else:
-                    Cz = np.zeros((Ch.shape[0], n))
-                    Cz[:, :nz] = Ch if Z is None else Ch.dot(Z)
+                Cz = np.zeros((Ch.shape[0], n))
+                Cz[:, :nv] = Ch
                 Cs.append(Cz)
-                if x_hat is None:
-                    los.append(lh)
-                    his.append(uh)
-                else:
-                    # Relative to x̂ the rows read lh − Ch x̂ ≤ Ch Z z ≤ uh − Ch x̂. The levels above
-                    # may sit on a bound up to their solver's tolerance; widening to include z = 0
-                    # keeps "change nothing" feasible, so a lower level never fails over it.
-                    base = Ch.dot(x_hat)
-                    los.append(np.minimum(lh - base, 0.0))
-                    his.append(np.maximum(uh - base, 0.0))
+            los.append(lh)
+            his.append(uh)
         for G, h in zip(G_blocks, h_blocks):
             Cs.append(G)
             los.append(np.full(G.shape[0], -np.inf))
@@ -520,26 +506,18 @@ class TaskStack:
         if not Cs:
             return None, None, None
         if len(Cs) == 1:
-            C, lo, hi = Cs[0], los[0], his[0]
-        else:
-            C, lo, hi = np.vstack(Cs), np.concatenate(los), np.concatenate(his)
-        if x_hat is not None:
-            # Rows that the locks made constant (C Z ≈ 0) hold for every z once widened to
-            # include z = 0; drop them — solvers' infeasibility tests misread such rows.
-            keep = np.abs(C).max(axis=1) > 1e-12
-            if not keep.all():
-                if not keep.any():
-                    return None, None, None
-                C, lo, hi = C[keep], lo[keep], hi[keep]
-        return C, lo, hi
+            return Cs[0], los[0], his[0]
+        return np.vstack(Cs), np.concatenate(los), np.concatenate(his)
 
     # ---------------------------------------------------------------- strict
     def _solve_strict(self, level_ineqs, Ch, lh, uh, finite):
         nv = self.nv
         eps = self.epsilon
         x_hat = np.zeros(nv)
-        Z = None  # orthonormal basis of the still-free directions; None means the identity
+        Z = self._eye(nv)  # orthonormal basis of the still-free directions
         nz = nv
+        if Ch is None:  # the kernels take arrays: no hard rows is zero rows
+            Ch, lh, uh = np.zeros((0, nv)), np.zeros(0), np.zeros(0)
         locks_G: list[np.ndarray] = []  # inequality locks of the levels above, in x space
         locks_h: list[np.ndarray] = []
         statuses, slacks, free = [], [], []
@@ -563,45 +541,60 @@ class TaskStack:
                     locks_G.append(G)
                     locks_h.append(h + viol)
                 continue
-            n = nz + ms
-            MZ = M if Z is None else M.dot(Z)
-            gram = MZ.T.dot(MZ)  # also the lock's Gram matrix: its eigenvectors give the nullspace
-            if k == 0:
-                g_z = -MZ.T.dot(r)  # x̂ = 0
+            first = k == 0
+            widen = not first  # see rows_in_free_space
+            lock = k < last
+            if not ms and not locks_G:
+                # Equality level: normal equations, hard rows and the unconstrained minimizer in one
+                # compiled call; if that minimizer breaks a hard row, the QP on z decides.
+                solved, x_hat, Z, H_z, g_z, Cz, lo_z, hi_z, MZ = equality_level(
+                    M, r, x_hat, Z, eps, first, Ch, lh, uh, self.rank_tol, lock)
+                if solved:
+                    statuses.append(SolveStatus.OPTIMAL)
+                    slacks.append(0.0)
+                    nz = Z.shape[1]
+                    continue
+                res = self._backend(k).solve(H_z, g_z, None, None, Cz, lo_z, hi_z, validate=False)
             else:
-                g_z = MZ.T.dot(M.dot(x_hat) - r) + eps * (x_hat if Z is None else Z.T.dot(x_hat))
-            shift = 0.0
-            if ms:
+                # Inequality rows of this level (with slack s ≥ ·) and inequality locks from above.
+                MZ, H_z, g_z = level_normal_equations(M, r, x_hat, Z, eps, first)
+                n = nz + ms
                 H = np.zeros((n, n))
-                H[:nz, :nz] = gram
-                H[np.arange(n), np.arange(n)] += np.concatenate([np.full(nz, eps), np.ones(ms)])
-                g = np.concatenate([g_z, np.zeros(ms)])
-            else:
-                H = gram
-                H.flat[:: nz + 1] += eps  # ε‖x̂ + Zz‖² with ZᵀZ = I; in place: gram now holds +εI
-                g = g_z
-                shift = eps
-            blocks, rhs = [], []
-            for Gj, hj in zip(locks_G, locks_h):
-                B = np.zeros((Gj.shape[0], n))
-                B[:, :nz] = Gj if Z is None else Gj.dot(Z)
-                blocks.append(B)
-                rhs.append(np.maximum(hj - Gj.dot(x_hat), 0.0))  # z = 0 stays feasible (see _stack_rows)
-            if ms:
-                B = np.zeros((ms, n))
-                B[:, :nz] = G if Z is None else G.dot(Z)
-                B[:, nz:] = -np.eye(ms)
-                blocks.append(B)
-                rhs.append(h - G.dot(x_hat))
-            C, lo, hi = self._stack_rows(Ch, lh, uh, blocks, rhs, n, nv, Z, None if k == 0 else x_hat)
-            res = self._backend(k).solve(H, g, None, None, C, lo, hi, validate=False)
+                H[:nz, :nz] = H_z
+                H[np.arange(nz, n), np.arange(nz, n)] = 1.0
+                g = np.zeros(n)
+                g[:nz] = g_z
+                Cs, los, his = [], [], []
+                Cz, lo_z, hi_z = rows_in_free_space(Ch, lh, uh, Z, x_hat, widen)
+                if Cz.shape[0]:
+                    block = np.zeros((Cz.shape[0], n))
+                    block[:, :nz] = Cz
+                    Cs.append(block)
+                    los.append(lo_z)
+                    his.append(hi_z)
+                for Gj, hj in zip(locks_G, locks_h):
+                    # Gj x ≤ hj, widened to keep z = 0 feasible.
+                    Gz, _, hz = rows_in_free_space(Gj, np.full(Gj.shape[0], -np.inf), hj, Z, x_hat, widen)
+                    block = np.zeros((Gz.shape[0], n))
+                    block[:, :nz] = Gz
+                    Cs.append(block)
+                    los.append(np.full(Gz.shape[0], -np.inf))
+                    his.append(hz)
+                if ms:
+                    block = np.zeros((ms, n))
+                    block[:, :nz] = G.dot(Z)
+                    block[:, nz:] = -self._eye(ms)
+                    Cs.append(block)
+                    los.append(np.full(ms, -np.inf))
+                    his.append(h - G.dot(x_hat))
+                C, lo, hi = (Cs[0], los[0], his[0]) if len(Cs) == 1 else \
+                    (np.vstack(Cs), np.concatenate(los), np.concatenate(his))
+                res = self._backend(k).solve(H, g, None, None, C, lo, hi, validate=False)
             statuses.append(res.status)
             if not res.ok:
                 # Keep what the levels above achieved; this level adds no locks.
                 slacks.append(0.0)
                 continue
-            z = res.x[:nz]
-            x_hat = x_hat + (z if Z is None else Z.dot(z))
             if ms:
                 slack = np.maximum(res.x[nz:], 0.0)
                 slacks.append(float(slack.max()))
@@ -609,9 +602,9 @@ class TaskStack:
                 locks_h.append(h + slack)
             else:
                 slacks.append(0.0)
-            if k < last and MZ.shape[0]:
-                Z = self._nullspace(gram, Z, shift)
-                nz = nv if Z is None else Z.shape[1]
+            # x̂ ← x̂ + Z z; the rank part of MZ is locked, Z keeps the directions it leaves free.
+            x_hat, Z = advance(x_hat, Z, res.x, MZ, self.rank_tol, lock)
+            nz = Z.shape[1]
         return x_hat, statuses, slacks, free
 
     def _eye(self, n: int) -> np.ndarray:
@@ -619,31 +612,3 @@ class TaskStack:
         if eye is None:
             eye = self._eyes[n] = np.eye(n)
         return eye
-
-    def _nullspace(self, gram: np.ndarray, Z: np.ndarray | None, shift: float = 0.0) -> np.ndarray:
-        """``Z · N`` with N an orthonormal basis of the nullspace of the lock ``M Z`` (from its Gram matrix).
-
-        The eigenvalues of ``(MZ)ᵀ(MZ)`` are the squared singular values σ²
-        of ``MZ`` (``gram`` may hold ``+ shift·I``, which moves eigenvalues, not
-        eigenvectors, and is subtracted); a direction is locked when ``σ > rank_tol · max(1, σ_max)``.
-        (Eigen's self-adjoint solver on the small Gram matrix is several times
-        cheaper than a LAPACK SVD call from Python; squaring limits the
-        resolvable σ to about 1e-8 σ_max, which is why ``rank_tol`` defaults to 1e-6.)
-        """
-        if gram.shape[0] == 1:  # one free direction left: its eigenvalue is the entry itself
-            lam = float(gram[0, 0]) - shift
-            locked = lam > (self.rank_tol * max(1.0, math.sqrt(max(lam, 0.0)))) ** 2
-            basis = np.eye(1) if Z is None else Z
-            return basis[:, :0] if locked else basis
-        es = eigenpy.SelfAdjointEigenSolver(gram)
-        lam = es.eigenvalues()  # ascending
-        vecs = es.eigenvectors()
-        if lam.ndim != 1:  # eigenpy hands 1×1 results back as matrices
-            lam, vecs = np.asarray(lam).reshape(-1), np.asarray(vecs).reshape(gram.shape)
-        if shift:
-            lam = lam - shift
-        sigma_max = math.sqrt(max(float(lam[-1]), 0.0))
-        threshold = (self.rank_tol * max(1.0, sigma_max)) ** 2
-        n_free = int(np.count_nonzero(lam <= threshold))
-        N = vecs[:, :n_free]
-        return N if Z is None else Z.dot(N)

@@ -22,9 +22,9 @@ import math
 from abc import ABC, abstractmethod
 from typing import NamedTuple
 
-import eigenpy  # ships with pinocchio: Eigen's Cholesky without LAPACK call overhead
 import numpy as np
 
+from .._kernels import unconstrained_minimizer
 from ..exceptions import UnknownSolverError
 
 #: Stand-in for an infinite bound (proxqp and daqp take large finite values).
@@ -66,6 +66,7 @@ class QPResult(NamedTuple):
 
 
 _reduce = np.add.reduce
+_EMPTY = np.zeros(0)
 
 
 def _all_finite(H, g, A, b, C, l, u) -> bool:  # noqa: E741
@@ -124,15 +125,10 @@ class QPBackend(ABC):
         if validate and not _all_finite(H, g, A, b, C, l, u):
             return QPResult(np.zeros(n), SolveStatus.NON_FINITE_INPUT, 0, "non-finite entry in H, g, A, b, C, l or u")
         if A is None and self.unconstrained_first:
-            llt = eigenpy.LLT(H)
-            if llt.info() == eigenpy.ComputationInfo.Success:
-                x0 = llt.solve(-g).reshape(-1)
-                if math.isfinite(x0.sum()):
-                    if C is None:
-                        return QPResult(x0, SolveStatus.OPTIMAL, 0, "")
-                    cx = C.dot(x0)
-                    if (cx <= u).all() and (cx >= l).all():
-                        return QPResult(x0, SolveStatus.OPTIMAL, 0, "")
+            ok, feasible, x0 = unconstrained_minimizer(H, g, np.zeros((0, n)) if C is None else C,
+                                                       _EMPTY if l is None else l, _EMPTY if u is None else u)
+            if ok and feasible:
+                return QPResult(x0, SolveStatus.OPTIMAL, 0, "")
         if C is not None:
             bad = l > u
             if bad.any():
