@@ -17,6 +17,7 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
+from ._kernels import joint_acceleration_bounds
 from ._validation import as_scalar, as_vector
 from .constraints import LinearInequality
 from .exceptions import InvalidParameterError
@@ -152,29 +153,8 @@ class JointBounds(InequalityTerm):
 
     def bounds(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Lower and upper bounds on q̈ (rad/s²) at state (q, v), each shape (nv,)."""
-        a, inv_dt, a_dt = self.a_max, self._inv_dt, self._a_dt
         qj = q if self._q_is_v else self.joint_positions(q)
-        room_hi = self.q_max - qj  # inf for unbounded joints: the row is then inactive
-        room_lo = qj - self.q_min
-        if room_hi.min() >= 0.0 and room_lo.min() >= 0.0:
-            # v⁺ ≤ √(a²δt² + 2a (q_max − q)) − a δt, and symmetrically from below.
-            v_hi = np.sqrt(self._two_a * room_hi + self._ad2) - a_dt
-            v_lo = a_dt - np.sqrt(self._two_a * room_lo + self._ad2)
-        else:  # past a bound: return in one step, the collapse below limits it to ±a
-            with np.errstate(invalid="ignore"):
-                v_hi = np.where(room_hi >= 0, np.sqrt(self._two_a * np.maximum(room_hi, 0.0) + self._ad2) - a_dt,
-                                room_hi * inv_dt)
-                v_lo = np.where(room_lo >= 0, a_dt - np.sqrt(self._two_a * np.maximum(room_lo, 0.0) + self._ad2),
-                                -room_lo * inv_dt)
-        upper = np.minimum(np.minimum(self.v_max, v_hi) - v, a_dt) * inv_dt
-        lower = np.maximum(np.maximum(-self.v_max, v_lo) - v, -a_dt) * inv_dt
-        bad = lower > upper
-        if bad.any():
-            # Not viable: brake as hard as allowed toward the inside of the bounds.
-            fix = np.where(upper < -a, -a, np.where(lower > a, a, 0.5 * (lower + upper)))
-            lower = np.where(bad, fix, lower)
-            upper = np.where(bad, fix, upper)
-        return lower, upper
+        return joint_acceleration_bounds(qj, v, self.q_min, self.q_max, self.v_max, self.a_max, self.dt)
 
     def compute(self, kin: Kinematics) -> LinearInequality:
         """Box rows ``lower ≤ I q̈ ≤ upper`` at the kinematics' (q, v)."""

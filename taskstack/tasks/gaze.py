@@ -157,5 +157,4 @@ class GazeTask(DirectionTask):
         ref_vel[1] = L * u_dot
         ref_acc[1] = (-L * u_dot.dot(u_dot)) * u
         self._ref_pos, self._ref_vel, self._ref_acc = ref_pos, ref_vel, ref_acc
-        self._ref_acc_flat = ref_acc.ravel()
         return super().compute(kin)

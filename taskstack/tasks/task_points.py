@@ -15,8 +15,9 @@ twist ``(v_lin, ω)`` and drift ``(a_lin, α)`` (q̈ = 0)::
 All three use the constant lever ``P_i = [I, −[r_i]×]`` (3×6): ``J_i = R_F P_i J^F``,
 ``ṗ_i = R_F P_i v^F`` and, with F's classical drift ``c = [a_lin + ω × v_lin; α]``,
 ``a_i = R_F (P_i c + ω × (ω × r_i))``; the centripetal part is linear in the
-products ``m(ω)`` of ω's components, so one (3N×12)·(12×(nv+2)) product gives
-every point's Jacobian, velocity and drift.
+products ``m(ω)`` of ω's components, so one pass over ``[P_i | Q_i]`` gives
+every point's Jacobian, velocity and drift (compiled:
+:func:`taskstack._kernels.task_point_kinematics`).
 
 Relative references (eqs. 3.4–3.6): the reference is an offset ``δ_i`` from
 F's own origin, ``d_i = o_F + δ_i``. Substituting ``ö_F = J_o q̈ + a_o``
@@ -45,12 +46,10 @@ from ..exceptions import InvalidParameterError, TaskPointSingularityError
 from ..kinematics import Kinematics
 from .base import LeastSquaresTerm, Task, identity_weight
 from .._fastmath import cross
+from .._kernels import task_point_kinematics, task_point_terms
 
 # Row-major cross-product matrix as a linear map of s: [s]× = (s @ _SKEW_T).reshape(3, 3).
 _SKEW_T = np.zeros((3, 9))
-# m(ω) = ω[_M_FIRST] * ω[_M_SECOND] = (ωx², ωy², ωz², ωxωy, ωxωz, ωyωz)
-_M_FIRST = np.array([0, 1, 2, 0, 0, 1])
-_M_SECOND = np.array([0, 1, 2, 1, 2, 2])
 _SKEW_T[2, 1] = -1.0  # [0,1] = -s_z
 _SKEW_T[1, 2] = 1.0  # [0,2] =  s_y
 _SKEW_T[2, 3] = 1.0  # [1,0] =  s_z
@@ -177,10 +176,7 @@ class TaskPoints(Task):
                                             [-ry, 0.0, -ry, rx, 0.0, rz],
                                             [-rz, -rz, 0.0, 0.0, rx, ry]]
         self._lever = lever
-        self._G = np.zeros((12, robot.nv + 2))  # rows 6..11: m(ω) in the drift column, zeros elsewhere
-        self._all_absolute = not self.relative.any()
-        self._any_absolute = not self.relative.all()
-        self._absolute_points = (~self.relative).astype(float)[:, None]  # (N, 1)
+        self._absolute = (~self.relative).astype(float)  # 1 adds F's origin to the point's position
 
         self.kp = per_point_matrices("kp", kp, n)
         self.kd = (
@@ -208,7 +204,6 @@ class TaskPoints(Task):
         self._ref_pos: np.ndarray | None = None
         self._ref_vel = np.zeros((n, 3))
         self._ref_acc = np.zeros((n, 3))
-        self._ref_acc_flat = self._ref_acc.ravel()
 
     # ------------------------------------------------------------ references
     def set_reference(self, positions, velocities=None, accelerations=None) -> None:
@@ -230,7 +225,6 @@ class TaskPoints(Task):
         self._ref_pos = as_array("reference positions", pos, (n, 3))
         self._ref_vel = self._as_points("reference velocities", velocities)
         self._ref_acc = self._as_points("reference accelerations", accelerations)
-        self._ref_acc_flat = self._ref_acc.ravel()
 
     def _as_points(self, name: str, value) -> np.ndarray:
         n = self.n_points
@@ -269,25 +263,8 @@ class TaskPoints(Task):
             the Jacobian (3N, nv) and the drift (N, 3), all in A.
         """
         fs = kin.frame(self.frame_id)
-        rot = fs.rotation
-        nv = self.nv
-        G = self._G  # [[J^F | v^F | c^F], [0 | 0 | m(ω)]], (12, nv + 2)
-        G[:6, :nv] = fs.jacobian
-        G[:6, nv] = fs.velocity
-        G[:6, nv + 1] = fs.classical_drift
-        omega = fs.velocity[3:]
-        G[6:, nv + 1] = omega[_M_FIRST] * omega[_M_SECOND]
-        # P_i [J | v | c] + [0 | 0 | ω × (ω × r_i)], in F, then every point's block rotated into A.
-        K = rot @ self._lever.dot(G).reshape(self.n_points, 3, nv + 2)
-        A = K[:, :, :nv].reshape(3 * self.n_points, nv)
-        xd = K[:, :, nv]
-        drift = K[:, :, nv + 1]
-        x = self.points.dot(rot.T)
-        if self._all_absolute:
-            x += fs.position
-        elif self._any_absolute:
-            x[~self.relative] += fs.position
-        return x, xd, A, drift
+        return task_point_kinematics(fs.jacobian, fs.velocity, fs.classical_drift, fs.rotation, fs.position,
+                                     self._lever, self.points, self._absolute)
 
     def compute(self, kin: Kinematics) -> LeastSquaresTerm:
         """Least-squares term of eq. (3.2) (relative rows per eqs. 3.4–3.6).
@@ -295,15 +272,12 @@ class TaskPoints(Task):
         ``error`` is ``x − d`` stacked per point (m, shape (3N,)), ``error_rate``
         is ``ẋ − ḋ`` (m/s).
         """
-        x, xd, A, drift = self.point_kinematics(kin)
         if self._ref_pos is None:  # hold the current positions
-            self.set_reference(x)
-        e = (x - self._ref_pos).ravel()
-        ed = (xd - self._ref_vel).ravel()
-        # d̈* − a = −K_p e − K_d ė + d̈ − a
-        b = self._ref_acc_flat - drift.ravel()
-        b -= self._kp_big.dot(e)
-        b -= self._kd_big.dot(ed)
+            self.set_reference(self.point_kinematics(kin)[0])
+        fs = kin.frame(self.frame_id)
+        A, b, e, ed = task_point_terms(fs.jacobian, fs.velocity, fs.classical_drift, fs.rotation, fs.position,
+                                       self._lever, self.points, self._absolute, self._ref_pos, self._ref_vel,
+                                       self._ref_acc, self._kp_big, self._kd_big)
         if self._mask_frame_id is not None:
             sqrt_W = self._sqrt_w_in_world(kin.frame(self._mask_frame_id).rotation)
             W = sqrt_W.T @ sqrt_W
