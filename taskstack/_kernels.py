@@ -430,3 +430,330 @@ def joint_acceleration_bounds(qj, v, q_min, q_max, v_max, a_max, dt):
         lower[i] = lo
         upper[i] = hi
     return lower, upper
+
+
+@njit(cache=True, nogil=True)
+def equilibrate_rows(C, lower, upper, big):
+    """Exact row equilibration of ``lower ≤ C x ≤ upper``: every row scaled to unit max-norm.
+
+    Rows that a nullspace projection scaled down to ~1e-5 otherwise fool QP
+    solvers' infeasibility tests. All-zero rows keep scale 1. Bounds are then
+    clipped to ``±big`` (proxqp and daqp take large finite values for
+    infinity).
+
+    Returns:
+        ``(C_scaled, lower_scaled, upper_scaled, bad)``: ``bad`` is the index of
+        the first row with ``lower > upper`` (the set is empty: the QP is
+        infeasible), or −1.
+    """
+    m, n = C.shape
+    out = np.empty((m, n))
+    lo = np.empty(m)
+    hi = np.empty(m)
+    for i in range(m):
+        if lower[i] > upper[i]:
+            return out, lo, hi, i
+        scale = 0.0
+        for j in range(n):
+            a = abs(C[i, j])
+            if a > scale:
+                scale = a
+        inv = 1.0 / scale if scale > 0.0 else 1.0
+        for j in range(n):
+            out[i, j] = C[i, j] * inv
+        lo[i] = min(max(lower[i] * inv, -big), big)
+        hi[i] = min(max(upper[i] * inv, -big), big)
+    return out, lo, hi, -1
+
+
+@njit(cache=True, nogil=True)
+def inequality_level_qp(M, r, x_hat, Z, eps, first, C, lower, upper, G, h, LG, Lh):
+    """One strict level's QP on ``y = (z, s)`` when it has inequality rows or inherits inequality locks.
+
+    Variables: ``z`` (nz) in ``x = x̂ + Z z`` and one slack per row of the
+    level's own inequalities ``G x ≤ h`` (ms rows, possibly 0)::
+
+        min ½ zᵀH_z z + g_zᵀz + ½‖s‖²                      (H_z, g_z: level_normal_equations)
+        s.t. lower ≤ C x ≤ upper           (hard rows, rows_in_free_space)
+             LG x ≤ Lh                     (inequality locks of the levels above, LG x ≤ h_j + s_j*)
+             G Z z − s ≤ h − G x̂
+
+    Hard rows and locks are widened to keep ``z = 0`` feasible and lose their
+    constant rows unless ``first`` (see :func:`rows_in_free_space`).
+
+    Returns:
+        ``(MZ, H, g, rows, lo, hi)`` for ``min ½yᵀHy + gᵀy s.t. lo ≤ rows·y ≤ hi``.
+    """
+    MZ, Hz, gz = level_normal_equations(M, r, x_hat, Z, eps, first)
+    nz = Z.shape[1]
+    ms = G.shape[0]
+    n = nz + ms
+    widen = not first
+    Cz, clo, chi = rows_in_free_space(C, lower, upper, Z, x_hat, widen)
+    no_lower = np.full(LG.shape[0], -np.inf)
+    Lz, llo, lhi = rows_in_free_space(LG, no_lower, Lh, Z, x_hat, widen)
+    GZ = _matmul(G, Z)
+    Gx = _matvec(G, x_hat)
+    n_hard = Cz.shape[0]
+    n_lock = Lz.shape[0]
+    total = n_hard + n_lock + ms
+    H = np.zeros((n, n))
+    g = np.zeros(n)
+    for i in range(nz):
+        for j in range(nz):
+            H[i, j] = Hz[i, j]
+        g[i] = gz[i]
+    for i in range(nz, n):
+        H[i, i] = 1.0
+    rows = np.zeros((total, n))
+    lo = np.empty(total)
+    hi = np.empty(total)
+    for i in range(n_hard):
+        for j in range(nz):
+            rows[i, j] = Cz[i, j]
+        lo[i] = clo[i]
+        hi[i] = chi[i]
+    for i in range(n_lock):
+        for j in range(nz):
+            rows[n_hard + i, j] = Lz[i, j]
+        lo[n_hard + i] = -np.inf
+        hi[n_hard + i] = lhi[i]
+    base = n_hard + n_lock
+    for i in range(ms):
+        for j in range(nz):
+            rows[base + i, j] = GZ[i, j]
+        rows[base + i, nz + i] = -1.0
+        lo[base + i] = -np.inf
+        hi[base + i] = h[i] - Gx[i]
+    return MZ, H, g, rows, lo, hi
+
+
+# Status codes of dual_active_set_qp.
+QP_OPTIMAL = 0
+QP_INFEASIBLE = 1
+QP_MAX_ITERATIONS = 2
+QP_NOT_CONVEX = 3
+
+
+@njit(cache=True, nogil=True)
+def _cholesky(H):
+    """Lower-triangular L with L Lᵀ = H; (False, ·) if H is not positive definite."""
+    n = H.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        s = H[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not s > 0.0:
+            return False, L
+        d = math.sqrt(s)
+        L[j, j] = d
+        for i in range(j + 1, n):
+            s = H[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / d
+    return True, L
+
+
+@njit(cache=True, nogil=True)
+def _forward(L, b, out):
+    """out = L⁻¹ b (L lower triangular)."""
+    n = L.shape[0]
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= L[i, k] * out[k]
+        out[i] = s / L[i, i]
+
+
+@njit(cache=True, nogil=True)
+def _backward(L, b, out):
+    """out = L⁻ᵀ b (L lower triangular)."""
+    n = L.shape[0]
+    for i in range(n - 1, -1, -1):
+        s = b[i]
+        for k in range(i + 1, n):
+            s -= L[k, i] * out[k]
+        out[i] = s / L[i, i]
+
+
+@njit(cache=True, nogil=True)
+def dual_active_set_qp(H, g, C, lower, upper, big, max_iter):
+    """Strictly convex dense QP ``min ½xᵀHx + gᵀx s.t. lower ≤ C x ≤ upper`` by a dual active set.
+
+    The method of Goldfarb & Idnani (Math. Prog. 27, 1983), in least-distance
+    form: with ``H = L Lᵀ`` and the unconstrained minimizer ``x₀ = −H⁻¹g``,
+    ``x = x₀ + L⁻ᵀ u`` turns the QP into ``min ½‖u‖²`` subject to one-sided
+    rows ``G u ≥ h`` (``G = A L⁻ᵀ``, ``h = b − A x₀`` for the rows ``A x ≥ b``
+    taken from each finite side of ``lower ≤ C x ≤ upper``; rows normalized
+    to ‖G_k‖ = 1). Starting from ``u = 0`` (dual feasible), it adds the most
+    violated row, moves along the part of that row orthogonal to the active
+    rows, and drops an active row whose multiplier would turn negative
+    (partial step) — each step exact, so the result is the QP's optimum to
+    rounding, not to an iteration tolerance.
+
+    A row is violated when ``h_k − G_k u > tol_k`` with
+    ``tol_k = 1e-12 · max(1, |h_k|)``, so satisfied rows may be off by that
+    much (m/s² or rad/s² scale: 1e-12). A row that is linearly dependent on
+    the active ones and cannot be satisfied by dropping any of them
+    certifies infeasibility.
+
+    Args:
+        H: Positive definite (n, n).
+        g: (n,).
+        C: (m, n), possibly 0 rows.
+        lower, upper: (m,); a side with ``|bound| ≥ big`` (or ±inf) is absent.
+        big: Magnitude from which a bound counts as infinite.
+        max_iter: Cap on active-set changes.
+
+    Returns:
+        ``(status, x, iterations)`` with status one of ``QP_OPTIMAL``,
+        ``QP_INFEASIBLE``, ``QP_MAX_ITERATIONS``, ``QP_NOT_CONVEX``; x is zeros
+        unless optimal.
+    """
+    n = H.shape[0]
+    m = C.shape[0]
+    ok, L = _cholesky(H)
+    if not ok:
+        return QP_NOT_CONVEX, np.zeros(n), 0
+    x0 = np.zeros(n)
+    tmp = np.zeros(n)
+    _forward(L, -g, tmp)
+    _backward(L, tmp, x0)
+    # One-sided rows a x ≥ b, mapped to G u ≥ h.
+    p = 0
+    for i in range(m):
+        if lower[i] > -big:
+            p += 1
+        if upper[i] < big:
+            p += 1
+    G = np.zeros((p, n))
+    h = np.zeros(p)
+    row = np.zeros(n)
+    k = 0
+    for i in range(m):
+        for side in range(2):
+            if side == 0:
+                if not lower[i] > -big:
+                    continue
+                sign, bound = 1.0, lower[i]
+            else:
+                if not upper[i] < big:
+                    continue
+                sign, bound = -1.0, -upper[i]
+            for j in range(n):
+                row[j] = sign * C[i, j]
+            ax0 = 0.0
+            for j in range(n):
+                ax0 += row[j] * x0[j]
+            _forward(L, row, tmp)  # G_k = (L⁻¹ a_kᵀ)ᵀ
+            norm = 0.0
+            for j in range(n):
+                norm += tmp[j] * tmp[j]
+            norm = math.sqrt(norm)
+            hk = bound - ax0
+            if norm == 0.0:
+                if hk > 1e-12 * max(1.0, abs(bound)):
+                    return QP_INFEASIBLE, np.zeros(n), 0  # 0 ≥ positive
+                continue  # 0 ≥ non-positive: always holds
+            for j in range(n):
+                G[k, j] = tmp[j] / norm
+            h[k] = hk / norm
+            k += 1
+    p = k
+    u = np.zeros(n)
+    lam = np.zeros(p)
+    active = np.zeros(n, dtype=np.int64)  # at most n linearly independent active rows
+    is_active = np.zeros(p, dtype=np.bool_)
+    na = 0
+    r = np.zeros(n)
+    z = np.zeros(n)
+    K = np.zeros((n, n))
+    rhs = np.zeros(n)
+    iterations = 0
+    while True:
+        # Most violated inactive row.
+        worst = 0.0
+        q = -1
+        for k in range(p):
+            if is_active[k]:
+                continue
+            s = h[k]
+            for j in range(n):
+                s -= G[k, j] * u[j]
+            if s > 1e-12 * max(1.0, abs(h[k])) and s > worst:
+                worst, q = s, k
+        if q < 0:
+            break
+        while True:
+            iterations += 1
+            if iterations > max_iter:
+                return QP_MAX_ITERATIONS, np.zeros(n), iterations
+            # r = (G_A G_Aᵀ)⁻¹ G_A G_qᵀ, z = G_qᵀ − G_Aᵀ r (part of row q orthogonal to the active rows).
+            for a in range(na):
+                ga = active[a]
+                for b in range(a, na):
+                    gb = active[b]
+                    s = 0.0
+                    for j in range(n):
+                        s += G[ga, j] * G[gb, j]
+                    K[a, b] = s
+                    K[b, a] = s
+                s = 0.0
+                for j in range(n):
+                    s += G[ga, j] * G[q, j]
+                rhs[a] = s
+            if na:
+                okK, LK = _cholesky(K[:na, :na].copy())
+                if not okK:
+                    return QP_MAX_ITERATIONS, np.zeros(n), iterations  # active rows lost independence
+                _forward(LK, rhs[:na].copy(), tmp)
+                _backward(LK, tmp[:na].copy(), r)
+            for j in range(n):
+                s = G[q, j]
+                for a in range(na):
+                    s -= G[active[a], j] * r[a]
+                z[j] = s
+            zz = 0.0
+            for j in range(n):
+                zz += z[j] * z[j]
+            # Largest dual step before an active multiplier reaches 0.
+            t2 = np.inf
+            block = -1
+            for a in range(na):
+                if r[a] > 1e-14:
+                    ratio = lam[active[a]] / r[a]
+                    if ratio < t2:
+                        t2, block = ratio, a
+            if zz <= 1e-14:
+                # Row q depends on the active rows: only the dual can move.
+                if block < 0:
+                    return QP_INFEASIBLE, np.zeros(n), iterations
+                t = t2
+            else:
+                viol = h[q]
+                for j in range(n):
+                    viol -= G[q, j] * u[j]
+                t1 = viol / zz
+                t = min(t1, t2)
+                for j in range(n):
+                    u[j] += t * z[j]
+            for a in range(na):
+                lam[active[a]] -= t * r[a]
+            lam[q] += t
+            if zz > 1e-14 and t == t1:
+                active[na] = q
+                is_active[q] = True
+                na += 1
+                break
+            # Partial step: drop the blocking row, then try row q again.
+            gone = active[block]
+            lam[gone] = 0.0
+            is_active[gone] = False
+            for a in range(block, na - 1):
+                active[a] = active[a + 1]
+            na -= 1
+    _backward(L, u, tmp)
+    x = x0 + tmp
+    return QP_OPTIMAL, x, iterations

@@ -12,7 +12,7 @@ import numpy as np
 
 from .constraints import LinearEquality, LinearInequality
 from .exceptions import InvalidParameterError
-from .solvers.backends import QPBackend, QPResult, SolveStatus
+from .solvers.backends import DEFAULT_SOLVER, QPBackend, QPResult, SolveStatus
 from .solvers.soft import SoftWeightedSolver
 from .tasks.base import LeastSquaresTerm, Task
 
@@ -50,7 +50,7 @@ class SoftController:
         tasks: Task terms; names must be unique.
         weights: Scalar weight per task: None (all 1), a sequence in task
             order, or a mapping name → weight (missing names get 1).
-        solver: qpsolvers name or back-end (``"proxqp"`` default).
+        solver: back-end name (default ``DEFAULT_SOLVER``, the compiled dual active set) or a back-end.
         epsilon: Regularization ε on ‖q̈‖².
         constraints: Optional ``f(kinematics) -> (equalities, inequalities)``
             evaluated each step (hard constraints).
@@ -67,7 +67,7 @@ class SoftController:
         tasks: Sequence[Task],
         weights: Sequence[float] | Mapping[str, float] | None = None,
         *,
-        solver: str | QPBackend = "proxqp",
+        solver: str | QPBackend = DEFAULT_SOLVER,
         epsilon: float = 1e-6,
         constraints: ConstraintFn | None = None,
         **settings,

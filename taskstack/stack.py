@@ -52,16 +52,17 @@ from typing import Iterable, NamedTuple, Sequence
 
 import numpy as np
 
-from ._kernels import advance, equality_level, level_normal_equations, rows_in_free_space
+from ._kernels import advance, equality_level, inequality_level_qp
 from ._validation import as_scalar
 from .constraints import LinearInequality
 from .exceptions import InvalidParameterError
 from .inequalities import InequalityTerm
 from .kinematics import Kinematics
-from .solvers.backends import INF, QPBackend, SolveStatus, make_backend
+from .solvers.backends import DEFAULT_SOLVER, INF, QPBackend, SolveStatus, make_backend
 from .tasks.base import LeastSquaresTerm, Task, is_identity_weight
 
 MODES = ("strict", "soft")
+_EMPTY = np.zeros(0)
 _reduce = np.add.reduce
 
 
@@ -180,7 +181,7 @@ class TaskStack:
         mode: ``"strict"`` (default) or ``"soft"``.
         level_weights: Soft mode's scalar weight per level; default
             ``1e-3^(k−1)``: each level 1000× below the one above.
-        solver: qpsolvers name or back-end (``"proxqp"`` default).
+        solver: back-end name (default ``DEFAULT_SOLVER``, the compiled dual active set) or a back-end.
         epsilon: Regularization ε on ‖q̈‖² in every QP.
         rank_tol: Relative threshold of the lock rank, on the pivots of its QR (≈ singular values).
         **settings: Back-end settings (e.g. ``eps_abs``).
@@ -192,7 +193,7 @@ class TaskStack:
     """
 
     def __init__(self, robot, levels: Sequence, *, hard: Iterable[InequalityTerm] = (), mode: str = "strict",
-                 level_weights: Sequence[float] | None = None, solver: str | QPBackend = "proxqp",
+                 level_weights: Sequence[float] | None = None, solver: str | QPBackend = DEFAULT_SOLVER,
                  epsilon: float = 1e-6, rank_tol: float = 1e-6, **settings):
         levels = list(levels) if not isinstance(levels, (Task, InequalityTerm, Level)) else [levels]
         if not levels:
@@ -231,6 +232,7 @@ class TaskStack:
         # One persistent back-end per strict level (warm starts stay meaningful), one for soft.
         self._backends: dict[object, QPBackend] = {}
         self._eyes: dict[int, np.ndarray] = {}
+        self._no_rows = np.zeros((0, self.nv))  # an empty row block, for the compiled kernels
         self._B: np.ndarray | None = None  # weighted task rows of every level, laid out by _plan
 
     @staticmethod
@@ -517,9 +519,9 @@ class TaskStack:
         Z = self._eye(nv)  # orthonormal basis of the still-free directions
         nz = nv
         if Ch is None:  # the kernels take arrays: no hard rows is zero rows
-            Ch, lh, uh = np.zeros((0, nv)), np.zeros(0), np.zeros(0)
-        locks_G: list[np.ndarray] = []  # inequality locks of the levels above, in x space
-        locks_h: list[np.ndarray] = []
+            Ch, lh, uh = self._no_rows, _EMPTY, _EMPTY
+        # Inequality locks of the levels above, in x space: locks_G x ≤ locks_h.
+        locks_G, locks_h = self._no_rows, _EMPTY
         statuses, slacks, free = [], [], []
         last = len(level_ineqs) - 1
         for k, (sl, li) in enumerate(zip(self._slices, level_ineqs)):
@@ -538,13 +540,11 @@ class TaskStack:
                 viol = np.maximum(G.dot(x_hat) - h, 0.0) if ms else None
                 slacks.append(float(viol.max()) if ms else 0.0)
                 if ms:
-                    locks_G.append(G)
-                    locks_h.append(h + viol)
+                    locks_G, locks_h = np.vstack((locks_G, G)), np.concatenate((locks_h, h + viol))
                 continue
-            first = k == 0
-            widen = not first  # see rows_in_free_space
+            first = k == 0  # x̂ = 0, Z = I: no hard-row widening (see rows_in_free_space)
             lock = k < last
-            if not ms and not locks_G:
+            if not ms and not locks_h.size:
                 # Equality level: normal equations, hard rows and the unconstrained minimizer in one
                 # compiled call; if that minimizer breaks a hard row, the QP on z decides.
                 solved, x_hat, Z, H_z, g_z, Cz, lo_z, hi_z, MZ = equality_level(
@@ -556,39 +556,10 @@ class TaskStack:
                     continue
                 res = self._backend(k).solve(H_z, g_z, None, None, Cz, lo_z, hi_z, validate=False)
             else:
-                # Inequality rows of this level (with slack s ≥ ·) and inequality locks from above.
-                MZ, H_z, g_z = level_normal_equations(M, r, x_hat, Z, eps, first)
-                n = nz + ms
-                H = np.zeros((n, n))
-                H[:nz, :nz] = H_z
-                H[np.arange(nz, n), np.arange(nz, n)] = 1.0
-                g = np.zeros(n)
-                g[:nz] = g_z
-                Cs, los, his = [], [], []
-                Cz, lo_z, hi_z = rows_in_free_space(Ch, lh, uh, Z, x_hat, widen)
-                if Cz.shape[0]:
-                    block = np.zeros((Cz.shape[0], n))
-                    block[:, :nz] = Cz
-                    Cs.append(block)
-                    los.append(lo_z)
-                    his.append(hi_z)
-                for Gj, hj in zip(locks_G, locks_h):
-                    # Gj x ≤ hj, widened to keep z = 0 feasible.
-                    Gz, _, hz = rows_in_free_space(Gj, np.full(Gj.shape[0], -np.inf), hj, Z, x_hat, widen)
-                    block = np.zeros((Gz.shape[0], n))
-                    block[:, :nz] = Gz
-                    Cs.append(block)
-                    los.append(np.full(Gz.shape[0], -np.inf))
-                    his.append(hz)
-                if ms:
-                    block = np.zeros((ms, n))
-                    block[:, :nz] = G.dot(Z)
-                    block[:, nz:] = -self._eye(ms)
-                    Cs.append(block)
-                    los.append(np.full(ms, -np.inf))
-                    his.append(h - G.dot(x_hat))
-                C, lo, hi = (Cs[0], los[0], his[0]) if len(Cs) == 1 else \
-                    (np.vstack(Cs), np.concatenate(los), np.concatenate(his))
+                # Inequality rows of this level (with slack) and inequality locks from above.
+                MZ, H, g, C, lo, hi = inequality_level_qp(
+                    M, r, x_hat, Z, eps, first, Ch, lh, uh, self._no_rows if G is None else G,
+                    _EMPTY if h is None else h, locks_G, locks_h)
                 res = self._backend(k).solve(H, g, None, None, C, lo, hi, validate=False)
             statuses.append(res.status)
             if not res.ok:
@@ -598,8 +569,7 @@ class TaskStack:
             if ms:
                 slack = np.maximum(res.x[nz:], 0.0)
                 slacks.append(float(slack.max()))
-                locks_G.append(G)
-                locks_h.append(h + slack)
+                locks_G, locks_h = np.vstack((locks_G, G)), np.concatenate((locks_h, h + slack))
             else:
                 slacks.append(0.0)
             # x̂ ← x̂ + Z z; the rank part of MZ is locked, Z keeps the directions it leaves free.

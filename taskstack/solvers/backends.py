@@ -4,7 +4,12 @@ Every back-end solves::
 
     min_x ½ xᵀ H x + gᵀ x   s.t.   A x = b,   l ≤ C x ≤ u
 
-and returns a :class:`QPResult` with a :class:`SolveStatus`. Back-ends keep
+and returns a :class:`QPResult` with a :class:`SolveStatus`. The default,
+``dual_active_set``, is taskstack's own Goldfarb–Idnani dual active set,
+compiled (:func:`taskstack._kernels.dual_active_set_qp`): exact, and a few
+microseconds on the tens-of-variables QPs of a control step, where a call
+into any external solver from Python costs 10–30 µs; problems with equality
+rows go to its fallback (daqp). Back-ends keep
 their solver objects between calls: ``proxqp`` holds a persistent
 ``proxsuite.proxqp.dense.QP`` per problem size, updated and warm-started each
 step; ``quadprog`` and ``daqp`` are active-set solvers without set-up cost;
@@ -24,11 +29,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .._kernels import unconstrained_minimizer
+from .._kernels import dual_active_set_qp, equilibrate_rows, unconstrained_minimizer
 from ..exceptions import UnknownSolverError
 
 #: Stand-in for an infinite bound (proxqp and daqp take large finite values).
 INF = 1e20
+
+#: Back-end used when none is named: the compiled dual active set (exact, a few µs per control-step QP).
+DEFAULT_SOLVER = "dual_active_set"
 
 
 class SolveStatus(str, enum.Enum):
@@ -130,18 +138,12 @@ class QPBackend(ABC):
             if ok and feasible:
                 return QPResult(x0, SolveStatus.OPTIMAL, 0, "")
         if C is not None:
-            bad = l > u
-            if bad.any():
-                i = int(np.argmax(bad))
-                return QPResult(np.zeros(n), SolveStatus.INFEASIBLE, 0, f"inequality row {i} has lower {l[i]:.6g} > upper {u[i]:.6g}")
-            # Row equilibration (exact): unit max-norm rows. Rows scaled down to ~1e-5 by a
-            # nullspace projection otherwise fool the solvers' infeasibility tests.
-            scale = np.abs(C).max(axis=1)
-            scale[scale == 0.0] = 1.0
-            inv = 1.0 / scale
-            C = C * inv[:, None]
-            l = np.clip(l * inv, -INF, INF)  # noqa: E741  (proxqp and daqp take large finite bounds)
-            u = np.clip(u * inv, -INF, INF)
+            # Row equilibration (exact, unit max-norm rows; bounds clipped to ±INF) and the empty-row check.
+            C_eq, l_eq, u_eq, bad = equilibrate_rows(C, l, u, INF)
+            if bad >= 0:
+                return QPResult(np.zeros(n), SolveStatus.INFEASIBLE, 0,
+                                f"inequality row {bad} has lower {l[bad]:.6g} > upper {u[bad]:.6g}")
+            C, l, u = C_eq, l_eq, u_eq  # noqa: E741
         try:
             result = self._solve(H, g, A, b, C, l, u)
         except Exception as exc:  # solver-specific exceptions become a status, never a crash mid-control
@@ -230,6 +232,53 @@ class ProxQPBackend(QPBackend):
         if status == out.PROXQP_DUAL_INFEASIBLE:
             return QPResult(np.zeros(key[0]), SolveStatus.INFEASIBLE, int(info.iter), "proxqp: dual infeasible (unbounded)")
         return QPResult(np.zeros(key[0]), SolveStatus.ERROR, int(info.iter), f"proxqp status {status}")
+
+
+class DualActiveSetBackend(QPBackend):
+    """taskstack's own compiled dual active-set solver (Goldfarb–Idnani, least-distance form).
+
+    :func:`taskstack._kernels.dual_active_set_qp` runs entirely in compiled
+    code, so a control step's small QPs (tens of variables and rows) cost a
+    few microseconds instead of a solver call from Python. Exact: each
+    active-set step is solved, not iterated to a tolerance. Inequality rows
+    only (the task stack passes none of the equality kind); problems with
+    equality rows go to the fallback.
+
+    Args:
+        max_iter: Cap on active-set changes; reaching it reports MAX_ITERATIONS.
+        fallback: Back-end name (or None) that re-solves a problem this one
+            did not solve (default ``"daqp"``); the result's message names it.
+    """
+
+    name = "dual_active_set"
+    unconstrained_first = False  # the active set starts at the unconstrained minimizer anyway
+    _STATUS = {0: SolveStatus.OPTIMAL, 1: SolveStatus.INFEASIBLE, 2: SolveStatus.MAX_ITERATIONS, 3: SolveStatus.ERROR}
+    _MESSAGE = {1: "infeasible (a violated row depends on the active ones)", 2: "iteration limit reached",
+                3: "H is not positive definite"}
+
+    def __init__(self, max_iter: int = 1000, fallback: str | None = "daqp"):
+        self.max_iter = int(max_iter)
+        self._fallback = None if fallback is None else make_backend(fallback)
+        self._no_rows: dict[int, np.ndarray] = {}
+
+    def _solve(self, H, g, A, b, C, l, u) -> QPResult:  # noqa: E741
+        n = g.shape[0]
+        if A is None:
+            if C is None:
+                rows = self._no_rows.get(n)
+                if rows is None:
+                    rows = self._no_rows[n] = np.zeros((0, n))
+                C, l, u = rows, _EMPTY, _EMPTY  # noqa: E741
+            code, x, iters = dual_active_set_qp(H, g, C, l, u, INF, self.max_iter)
+            if code == 0:
+                return QPResult(x, SolveStatus.OPTIMAL, iters)
+            status, message = self._STATUS[code], f"dual_active_set: {self._MESSAGE[code]}"
+        else:
+            status, message, iters = SolveStatus.ERROR, "dual_active_set: equality rows are not supported", 0
+        if self._fallback is not None:
+            res = self._fallback._solve(H, g, A, b, C, l, u)
+            return res._replace(message=f"{message}; {self._fallback.name} fallback: {res.message or res.status.value}")
+        return QPResult(np.zeros(n), status, iters, message)
 
 
 class QuadprogBackend(QPBackend):
@@ -330,7 +379,8 @@ class QpsolversBackend(QPBackend):
         return QPResult(np.zeros(g.shape[0]), SolveStatus.INFEASIBLE, 0, f"{self.name}: no solution found")
 
 
-_NATIVE = {"proxqp": ProxQPBackend, "quadprog": QuadprogBackend, "daqp": DaqpBackend}
+_NATIVE = {"proxqp": ProxQPBackend, "quadprog": QuadprogBackend, "daqp": DaqpBackend,
+           "dual_active_set": DualActiveSetBackend}
 
 
 def available_solvers() -> list[str]:
@@ -340,8 +390,9 @@ def available_solvers() -> list[str]:
     return sorted(set(qpsolvers.available_solvers) | set(_NATIVE))
 
 
-def make_backend(solver: str | QPBackend = "proxqp", **settings) -> QPBackend:
-    """Create a back-end by qpsolvers name (``"proxqp"`` default, ``"quadprog"``, ``"daqp"``, ...).
+def make_backend(solver: str | QPBackend = DEFAULT_SOLVER, **settings) -> QPBackend:
+    """Create a back-end by name: ``"dual_active_set"`` (default), ``"proxqp"``, ``"quadprog"``, ``"daqp"``, or
+    any other installed qpsolvers name.
 
     Raises:
         UnknownSolverError: the name is not an installed solver.

@@ -16,7 +16,7 @@ from .._validation import as_scalar
 from ..constraints import LinearEquality, LinearInequality, stack_equalities, stack_inequalities
 from ..exceptions import InvalidParameterError
 from ..tasks.base import LeastSquaresTerm, is_identity_weight
-from .backends import QPBackend, QPResult, make_backend
+from .backends import DEFAULT_SOLVER, QPBackend, QPResult, make_backend
 
 
 class SoftWeightedSolver:
@@ -24,13 +24,13 @@ class SoftWeightedSolver:
 
     Args:
         nv: Number of decision variables (the robot's nv).
-        solver: qpsolvers name (``"proxqp"`` default, ``"quadprog"``, ``"daqp"``)
-            or a :class:`~taskstack.solvers.backends.QPBackend`.
+        solver: back-end name (default ``DEFAULT_SOLVER``, the compiled dual active set;
+            ``"proxqp"``, ``"quadprog"``, ``"daqp"``, ...) or a :class:`~taskstack.solvers.backends.QPBackend`.
         epsilon: Regularization ε > 0 on ‖q̈‖² (units of the task weights).
         **settings: Passed to the back-end (e.g. ``eps_abs`` for proxqp).
     """
 
-    def __init__(self, nv: int, solver: str | QPBackend = "proxqp", epsilon: float = 1e-6, **settings):
+    def __init__(self, nv: int, solver: str | QPBackend = DEFAULT_SOLVER, epsilon: float = 1e-6, **settings):
         self.nv = int(nv)
         self.epsilon = as_scalar("epsilon", epsilon, minimum=0.0, strict=True)
         self.backend = make_backend(solver, **settings)
