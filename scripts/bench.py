@@ -133,7 +133,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--case", action="append", choices=sorted(CASES), help="run only this case (repeatable)")
     parser.add_argument("--steps", type=int, default=3000, help="timed steps per case (default 3000)")
     parser.add_argument("--warmup", type=int, default=200, help="untimed steps first (default 200)")
-    parser.add_argument("--solver", default="proxqp", help="QP back-end (default proxqp)")
+    parser.add_argument("--solver", default=ts.DEFAULT_SOLVER,
+                        help=f"QP back-end (default {ts.DEFAULT_SOLVER}; e.g. proxqp, daqp, quadprog)")
     args = parser.parse_args(argv)
 
     results = {}

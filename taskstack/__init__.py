@@ -53,7 +53,7 @@ from .switching import (
     UnknownPhaseError,
 )
 from .simulation import TaskLog, Trajectory, frame_poses, integrate, simulate
-from .solvers import QPResult, SoftWeightedSolver, SolveStatus, available_solvers, make_backend
+from .solvers import DEFAULT_SOLVER, QPResult, SoftWeightedSolver, SolveStatus, available_solvers, make_backend
 from .tasks import (
     DEFAULT_CAMERAS,
     CameraMount,

@@ -15,11 +15,17 @@ them per level; these kernels do one level's work in one call instead.
 * :func:`nullspace_update` — the orthonormal basis ``Z N`` of what a level's
   rows leave free (column-pivoted Householder QR of the rows);
 * :func:`equality_level` — all of the above for a level without inequality
-  rows, in one call; :func:`advance` applies a QP's solution.
+  rows, in one call; :func:`advance` applies a QP's solution;
+  :func:`inequality_level_qp` builds a level's QP with slacks and locks;
+* :func:`dual_active_set_qp` — the default QP back-end (Goldfarb–Idnani);
+* :func:`task_point_kinematics`, :func:`task_point_terms`,
+  :func:`joint_acceleration_bounds` — the per-step terms of the common tasks.
 
 They are written as explicit loops: numba's ``np.dot`` and ``np.linalg`` need
 SciPy's BLAS/LAPACK, and on matrices of size 7 loops are as fast. Inputs are
-float64 arrays; every kernel returns new C-contiguous arrays (never views).
+float64 arrays; kernels return new C-contiguous arrays, except that an input
+left unchanged (``advance`` without ``lock``, an unsolved ``equality_level``)
+is returned as the same object — callers must not modify results in place.
 The first call compiles (about a second per kernel) and caches the machine
 code next to this file, so later processes load it in milliseconds.
 """
@@ -630,6 +636,10 @@ def dual_active_set_qp(H, g, C, lower, upper, big, max_iter):
             p += 1
     G = np.zeros((p, n))
     h = np.zeros(p)
+    src = np.zeros(p, dtype=np.int64)  # row of C, sign and bound of each one-sided row, for the refinement
+    sgn = np.zeros(p)
+    bnd = np.zeros(p)
+    scl = np.zeros(p)
     row = np.zeros(n)
     k = 0
     for i in range(m):
@@ -660,6 +670,7 @@ def dual_active_set_qp(H, g, C, lower, upper, big, max_iter):
             for j in range(n):
                 G[k, j] = tmp[j] / norm
             h[k] = hk / norm
+            src[k], sgn[k], bnd[k], scl[k] = i, sign, bound, norm
             k += 1
     p = k
     u = np.zeros(n)
@@ -718,6 +729,8 @@ def dual_active_set_qp(H, g, C, lower, upper, big, max_iter):
             zz = 0.0
             for j in range(n):
                 zz += z[j] * z[j]
+            if na == n:
+                zz = 0.0  # n independent active rows span every direction: z is rounding noise
             # Largest dual step before an active multiplier reaches 0.
             t2 = np.inf
             block = -1
@@ -756,4 +769,36 @@ def dual_active_set_qp(H, g, C, lower, upper, big, max_iter):
             na -= 1
     _backward(L, u, tmp)
     x = x0 + tmp
+    if na:
+        # Iterative refinement on the active rows: x₀ = −H⁻¹g carries the conditioning of H (ε = 1e-6
+        # directions make it ~1e8), so the active rows, exact in u, may miss in x by ~1e-8. Measure
+        # their residuals on the original rows and take the least-norm u-step that closes them.
+        for a in range(na):
+            ga = active[a]
+            for b in range(a, na):
+                gb = active[b]
+                s = 0.0
+                for j in range(n):
+                    s += G[ga, j] * G[gb, j]
+                K[a, b] = s
+                K[b, a] = s
+        okK, LK = _cholesky(K[:na, :na].copy())
+        if okK:
+            for _refine in range(2):
+                for a in range(na):
+                    ka = active[a]
+                    s = 0.0
+                    for j in range(n):
+                        s += C[src[ka], j] * x[j]
+                    rhs[a] = (bnd[ka] - sgn[ka] * s) / scl[ka]
+                _forward(LK, rhs[:na].copy(), tmp)
+                _backward(LK, tmp[:na].copy(), r)
+                for j in range(n):
+                    s = 0.0
+                    for a in range(na):
+                        s += G[active[a], j] * r[a]
+                    z[j] = s
+                _backward(L, z, tmp)
+                for j in range(n):
+                    x[j] += tmp[j]
     return QP_OPTIMAL, x, iterations

@@ -12,10 +12,12 @@ import itertools
 import numpy as np
 import pinocchio as pin
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import taskstack as ts
 
-BACKENDS = ["proxqp", "quadprog", "daqp"]
+BACKENDS = ["dual_active_set", "proxqp", "quadprog", "daqp"]
 
 
 # --------------------------------------------------------------------------- reference solutions
@@ -118,7 +120,7 @@ def test_contradictory_inequalities_are_not_optimal_and_return_zeros(solver):
     np.testing.assert_array_equal(result.x, np.zeros(n))
 
 
-@pytest.mark.parametrize("solver", ["quadprog", "daqp"])
+@pytest.mark.parametrize("solver", ["dual_active_set", "quadprog", "daqp"])
 def test_active_set_backends_report_contradictory_inequalities_as_infeasible(solver):
     """The active-set back-ends detect x0 ≤ −1, x0 ≥ 1 as INFEASIBLE (proxqp only reports MAX_ITERATIONS)."""
     n = 4
@@ -159,6 +161,98 @@ def test_non_finite_input_is_reported_not_solved(solver, where):
     result = ts.make_backend(solver).solve(**data)
     assert result.status is ts.SolveStatus.NON_FINITE_INPUT
     np.testing.assert_array_equal(result.x, np.zeros(n))
+
+
+# --------------------------------------------------------------------------- the compiled dual active set
+def own_dual_active_set():
+    """The compiled back-end without its daqp fallback: every answer below is its own."""
+    return ts.make_backend("dual_active_set", fallback=None)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_dual_active_set_finds_the_exact_optimum_of_inequality_qps(seed):
+    """Two-sided rows only (its domain): the result equals exhaustive active-set enumeration to 1e-9."""
+    H, g, _, _, C, lo, hi = random_qp(seed, n=5, n_eq=0, n_in=6)
+    expected, n_active = enumerate_active_sets(H, g, np.zeros((0, 5)), np.zeros(0), C, lo, hi)
+    assert n_active >= 1, "the problem must exercise the inequalities"
+    result = own_dual_active_set().solve(H, g, C=C, l=lo, u=hi)
+    assert result.status is ts.SolveStatus.OPTIMAL, result.message
+    np.testing.assert_allclose(result.x, expected, atol=1e-9)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 20), st.integers(0, 30))
+def test_dual_active_set_agrees_with_quadprog_on_random_qps(seed, n, m):
+    """Random strictly convex QPs (ill-conditioned H with ε = 1e-6 directions, one- and two-sided rows):
+    same feasibility verdict as quadprog, and when feasible the same objective and no violated row."""
+    import quadprog
+
+    rng = np.random.default_rng(seed)
+    A = rng.standard_normal((max(1, n - 2), n))
+    H = A.T @ A + 1e-6 * np.eye(n)  # rank-deficient tasks + the stack's regularization
+    g = 10.0 * rng.standard_normal(n)
+    C = rng.standard_normal((m, n))
+    lo = rng.standard_normal(m) - 1.0
+    hi = lo + 3.0 * rng.random(m)
+    lo[rng.random(m) < 0.3] = -np.inf
+    hi[rng.random(m) < 0.3] = np.inf
+    fl, fh = np.isfinite(lo), np.isfinite(hi)
+    M, c = np.vstack([C[fl], -C[fh]]).T, np.concatenate([lo[fl], -hi[fh]])
+    try:
+        ref = quadprog.solve_qp(H, -g, M, c, 0)[0] if M.shape[1] else np.linalg.solve(H, -g)
+    except ValueError:  # quadprog: "constraints are inconsistent, no solution"
+        ref = None
+    result = own_dual_active_set().solve(H, g, C=C, l=lo, u=hi)
+    if ref is None:
+        assert result.status is ts.SolveStatus.INFEASIBLE
+        return
+    assert result.status is ts.SolveStatus.OPTIMAL, result.message
+    f = lambda x: 0.5 * x @ H @ x + g @ x  # noqa: E731
+    # cond(H) ~ 1e8: quadprog itself misses rows by up to ~2e-8 here (and gains objective from it),
+    # so the objective is compared at 1e-6; the rows are held to 1e-8.
+    assert abs(f(result.x) - f(ref)) <= 1e-6 * max(1.0, abs(f(ref)))
+    if m:
+        assert np.all(C @ result.x >= lo - 1e-8) and np.all(C @ result.x <= hi + 1e-8)
+
+
+def test_dual_active_set_handles_duplicated_active_rows():
+    """The same binding row three times (degenerate: dependent active rows) still gives the exact optimum."""
+    H, g = np.eye(3), -np.array([2.0, 1.0, 0.0])  # unconstrained optimum (2, 1, 0)
+    row = np.array([[1.0, 1.0, 0.0]])
+    C = np.vstack([row, row, 2.0 * row])
+    result = own_dual_active_set().solve(H, g, C=C, l=np.full(3, -np.inf), u=np.array([1.0, 1.0, 2.0]))
+    assert result.status is ts.SolveStatus.OPTIMAL
+    np.testing.assert_allclose(result.x, [1.0, 0.0, 0.0], atol=1e-12)  # projection onto x0 + x1 ≤ 1
+
+
+def test_dual_active_set_certifies_infeasibility_itself():
+    """x0 + x1 ≥ 2, x0 ≤ 0, x1 ≤ 0 (no fallback): INFEASIBLE, x all zeros, and the message says why."""
+    C = np.array([[1.0, 1.0], [1.0, 0.0], [0.0, 1.0]])
+    result = own_dual_active_set().solve(np.eye(2), np.zeros(2), C=C, l=np.array([2.0, -np.inf, -np.inf]),
+                                         u=np.array([np.inf, 0.0, 0.0]))
+    assert result.status is ts.SolveStatus.INFEASIBLE
+    assert "infeasible" in result.message
+    np.testing.assert_array_equal(result.x, np.zeros(2))
+
+
+def test_dual_active_set_hands_equality_rows_to_its_fallback():
+    """Equality rows are outside its domain: daqp solves them, and the message says so."""
+    H, g, A, b, _, _, _ = random_qp(0)
+    result = ts.make_backend("dual_active_set").solve(H, g, A=A, b=b)
+    assert result.status is ts.SolveStatus.OPTIMAL
+    assert "daqp fallback" in result.message
+    np.testing.assert_allclose(result.x, kkt_solve(H, g, A, b), atol=1e-6)
+    alone = own_dual_active_set().solve(H, g, A=A, b=b)
+    assert alone.status is ts.SolveStatus.ERROR and "equality rows" in alone.message
+
+
+def test_dual_active_set_reports_a_non_convex_problem():
+    """An indefinite H (no fallback) is an ERROR naming the cause, never a NaN solution."""
+    H = np.diag([1.0, -1.0])
+    result = own_dual_active_set().solve(H, np.ones(2), C=np.eye(2), l=-np.ones(2), u=np.ones(2))
+    assert result.status is ts.SolveStatus.ERROR
+    assert "positive definite" in result.message
+    np.testing.assert_array_equal(result.x, np.zeros(2))
 
 
 # --------------------------------------------------------------------------- proxqp warm start
