@@ -167,9 +167,8 @@ class TaskStackEnv(gym.Env):
             axis from the goal (clipped to the box), so that the zero action aims at the goal.
         blend_time: Blend time (s) of a phase switch, default 0.1.
         render_size: (width, height) of ``rgb_array`` frames, default (320, 240).
-        solver: QP back-end of the stacks (:func:`taskstack.make_backend` names), default ``"daqp"``
-            (exact active set; on these 7-variable QPs with active bounds it is several times faster
-            than proxqp's warm-started solve).
+        solver: QP back-end of the stacks (:func:`taskstack.make_backend` names), default
+            ``taskstack.DEFAULT_SOLVER`` (the compiled exact dual active set).
 
     Raises:
         ValueError: an unknown choice (the message lists the valid ones) or bad rates.
@@ -182,7 +181,7 @@ class TaskStackEnv(gym.Env):
                  reward_type: str = "dense", action_mode: str = "references", control: str = "torque",
                  render_mode: str | None = None, physics_dt: float = 0.005, control_dt: float = 0.05,
                  control_steps: int = 2, distance_threshold: float = 0.02, gaze_threshold_deg: float = 5.0,
-                 blend_time: float = 0.1, render_size: tuple[int, int] = (320, 240), solver: str = "daqp",
+                 blend_time: float = 0.1, render_size: tuple[int, int] = (320, 240), solver: str = ts.DEFAULT_SOLVER,
                  success_speed: float = 0.1, reference: str = "workspace"):
         _check_choice("scenario", scenario, SCENARIOS)
         if robot not in ROBOT_SETUPS:
