@@ -802,3 +802,20 @@ def dual_active_set_qp(H, g, C, lower, upper, big, max_iter):
                 for j in range(n):
                     x[j] += tmp[j]
     return QP_OPTIMAL, x, iterations
+
+
+@njit(cache=True, nogil=True)
+def level_squared_residuals(B, r, x, starts, stops):
+    """``‖B_k x − r_k‖²`` for each level's block of rows ``starts[k]:stops[k]`` (task units², per level)."""
+    K = starts.shape[0]
+    out = np.zeros(K)
+    n = x.shape[0]
+    for k in range(K):
+        s = 0.0
+        for i in range(starts[k], stops[k]):
+            e = -r[i]
+            for j in range(n):
+                e += B[i, j] * x[j]
+            s += e * e
+        out[k] = s
+    return out

@@ -52,7 +52,7 @@ from typing import Iterable, NamedTuple, Sequence
 
 import numpy as np
 
-from ._kernels import advance, equality_level, inequality_level_qp
+from ._kernels import advance, equality_level, inequality_level_qp, level_squared_residuals
 from ._validation import as_scalar
 from .constraints import LinearInequality
 from .exceptions import InvalidParameterError
@@ -400,15 +400,10 @@ class TaskStack:
                 if not ok:
                     B[sl] = 0.0
                     r_all[sl] = 0.0
-        res = B.dot(x)
-        res -= r_all
-        res *= res
-        cum = np.zeros(res.size + 1)
-        np.cumsum(res, out=cum[1:])
-        sq = cum[self._level_stops] - cum[self._level_starts]  # empty levels give 0
+        sq = level_squared_residuals(B, r_all, x, self._level_starts, self._level_stops).tolist()
         reports = []
         for k, lvl in enumerate(self.levels):
-            sq_k = float(sq[k]) if finite[k] else math.nan
+            sq_k = sq[k] if finite[k] else math.nan
             reports.append(LevelReport(lvl.name, statuses[k], math.sqrt(sq_k), slacks[k], 0.5 * sq_k, free[k]))
         status = next((s for s in statuses if s is not SolveStatus.OPTIMAL), SolveStatus.OPTIMAL)
         return StackOutput(x, status, reports, terms, ineqs, mode)
