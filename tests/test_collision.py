@@ -507,8 +507,8 @@ def test_evaluation_is_reused_at_the_same_state_and_redone_when_anything_moves(p
     obstacles = scene_near_hand(panda, rng, Q0)
     term = CollisionDistance(panda, obstacles, self_collision=True)
     calls = []
-    narrow = term._narrow
-    monkeypatch.setattr(term, "_narrow", lambda idx: calls.append(1) or narrow(idx))
+    evaluate = term._evaluate_state
+    monkeypatch.setattr(term, "_evaluate_state", lambda kin: calls.append(1) or evaluate(kin))
     v = np.full(panda.nv, 0.1)
     first = term.compute(panda.update(Q0, v))
     n = len(calls)

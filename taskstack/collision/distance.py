@@ -27,7 +27,7 @@ a change of d: a capsule spinning about its axis keeps its distance.
 drift misses because the normal turns and the witness points slide: for
 sphere/capsule pairs (core distance δ = d + ρ_a + ρ_b)::
 
-    c = |Δ̇⊥|²/δ − gᵀ H⁻¹ g                        (see :meth:`CollisionDistance._curvature`)
+    c = |Δ̇⊥|²/δ − gᵀ H⁻¹ g                        (see :func:`taskstack.collision._kernels._curvature`)
 
 — the normal's rotation (≥ 0) minus the sliding along the capsule axes (≥ 0),
 exact by the envelope theorem. It is not small: several m/s² at 0.5 m/s past a
@@ -49,22 +49,23 @@ the influence zone at ``e₀ = d_influence − d_s`` (0.1 m by default, ``k_p = 
 approach speeds up to ``√k_p e₀ = 1 m/s`` are stopped before ``d_s`` — provided
 the joints can deliver the deceleration (the joint bounds may not allow it).
 
-**Implementation per step** (cost matters: this runs inside every control step):
+**Implementation per step** (cost matters: this runs inside every control step).
+Steps 2–4 are one compiled call (:func:`taskstack.collision._kernels.evaluate`,
+numba) over precomputed pair tables; only python-fcl pairs go back to Python:
 
 1. the step's :class:`~taskstack.kinematics.Kinematics` gives every joint
    placement and the spatial Jacobian ``ᴬJ``, and ``ᴬJ̇`` once per update
    (:meth:`~taskstack.kinematics.Kinematics.jacobian_time_variation`, shared);
-2. broad phase, vectorized over all pairs with a precomputed pair index: a
-   lower bound of ``d`` from bounding spheres of the shapes' cores; only pairs
-   whose bound is below ``d_influence`` go on;
+2. broad phase over all pairs: a lower bound of ``d`` from bounding spheres
+   of the shapes' cores; only pairs whose bound is below ``d_influence`` go on;
 3. narrow phase: sphere/capsule pairs and sphere/capsule–box pairs in closed
-   form (exact, vectorized; :mod:`taskstack.collision.geometry`), the rest
-   (box–box, cylinders, and a capsule core inside a box) through python-fcl
-   with preallocated objects whose transforms are refreshed only for bodies
-   of those pairs (``narrow_phase="fcl"`` sends every pair to fcl);
-4. rows for the pairs with ``d < d_influence``, vectorized: for a side on a
-   link of parent joint j with drift point p, ``s = [n; p × n]``, the joint's
-   spatial twist ``(v_s, ω) = ᴬJ_j v`` and drift ``A = ᴬJ̇_j v``::
+   form (exact; the algorithms of :mod:`taskstack.collision.geometry`), the
+   rest (box–box, cylinders, and a capsule core inside a box) through
+   python-fcl with preallocated objects whose transforms are refreshed only
+   for bodies of those pairs (``narrow_phase="fcl"`` sends every pair to fcl);
+4. rows for the pairs with ``d < d_influence``: for a side on a link of
+   parent joint j with drift point p, ``s = [n; p × n]``, the joint's spatial
+   twist ``(v_s, ω) = ᴬJ_j v`` and drift ``A = ᴬJ̇_j v``::
 
        nᵀ J_p = sᵀ ᴬJ_j,   nᵀ a_p = sᵀ A + v_sᵀ (n × ω) + (ω·n)(ω·p) − |ω|² (n·p)
 
@@ -92,23 +93,15 @@ from ..constraints import LinearInequality
 from ..exceptions import InvalidParameterError, UnknownFrameError
 from ..inequalities import InequalityTerm
 from ..kinematics import Kinematics
-from .geometry import FCL_RANK, fallback_normal, fcl_query, segment_box_closest_points
+from . import _kernels
+from ._kernels import (I_METHOD, K_AE, K_BOX_H, K_BOX_R, K_DRIFT_A, K_DRIFT_B, K_E, K_INV_A, K_INV_E,
+                       K_RHO_A, K_RHO_B, K_RHO_SUM, K_SEG_RHO, M_BOX, M_FCL, M_SEGMENTS, N_I, N_K, S_FALLBACK, S_FCL)
+from .geometry import FCL_RANK, fcl_query
 from .obstacles import Obstacle
 from .pairs import PairSelection, select_self_collision_pairs
 from .shapes import RobotCollisionModel, Shape, robot_collision_model
 
 NARROW_PHASES = ("auto", "fcl")
-
-# Row-major cross-product matrix of each row of s (N, 3): (s.dot(_SKEW_T)).reshape(N, 3, 3) = [s]×.
-_SKEW_T = np.zeros((3, 9))
-_SKEW_T[2, 1], _SKEW_T[1, 2], _SKEW_T[2, 3] = -1.0, 1.0, 1.0
-_SKEW_T[0, 5], _SKEW_T[1, 6], _SKEW_T[0, 7] = -1.0, -1.0, 1.0
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross products of (N, 3) arrays (faster than ``np.cross`` on small arrays)."""
-    return np.matmul(a.dot(_SKEW_T).reshape(-1, 3, 3), b[:, :, None])[:, :, 0]
-
 
 class PairReport(NamedTuple):
     """Diagnostics of one pair at the last evaluated step (for plots and logs).
@@ -148,29 +141,15 @@ class _Evaluation(NamedTuple):
     idx: np.ndarray  # pair indices of the rows (d < d_influence)
     d: np.ndarray
     ddot: np.ndarray
-    n: np.ndarray
-    wa: np.ndarray
-    wb: np.ndarray
     C: np.ndarray
     lower: np.ndarray
-    fallback: np.ndarray
+    upper: np.ndarray
     narrow_idx: np.ndarray  # pairs that went through the narrow phase
 
 
 _E0 = np.zeros(0)
 _E3 = np.zeros((0, 3))
-_B0 = np.zeros(0, dtype=bool)
-
 _ONES3 = np.ones(3)
-_ONES6 = np.ones(6)
-
-
-# Columns of the per-pair constant table (one ``take`` per step gathers them all).
-_K_E, _K_AE, _K_INV_E, _K_INV_A, _K_RHO_SUM, _K_RHO_A, _K_RHO_B, _K_SEG_RHO, _K_BOX_R = range(9)
-_K_BOX_H = slice(9, 12)
-_K_DRIFT_A, _K_DRIFT_B = 12, 13  # each side's swept-sphere radius (0 for boxes, cylinders): w ± r n is its core point
-# Columns of the per-pair index table.
-_I_A, _I_B, _I_SEG, _I_BOX, _I_SLOT_A, _I_SLOT_B = range(6)
 
 
 class CollisionDistance(InequalityTerm):
@@ -199,7 +178,8 @@ class CollisionDistance(InequalityTerm):
             pairs, python-fcl for the rest) or ``"fcl"`` (python-fcl for every pair).
         second_order: Include the normal's rotation and the witness points' sliding in d̈
             (exact for sphere/capsule pairs; see the module docstring). False gives the
-            classical first-order row, about 40 % cheaper, less safe at speed.
+            classical first-order row: less safe at speed, and hardly cheaper now that the
+            rows are compiled (under a microsecond for 20 rows).
         contact_tolerance: Distance (m) at or below which the normal is not read from fcl's
             witness points (see the module docstring).
         name: Term name.
@@ -320,10 +300,9 @@ class CollisionDistance(InequalityTerm):
         pa = np.array(pa, dtype=np.intp)
         pb = np.array(pb, dtype=np.intp)
         self._pa, self._pb = pa, pb
-        self._is_obstacle_pair = np.array([k == "obstacle" for k in kinds], dtype=bool)
-        self._obs_of_pair = np.where(self._is_obstacle_pair, pb - n_robot, 0)
 
         # ------------------------------------------------------- constant arrays
+        # Pair tables of the compiled kernels (column meanings in taskstack.collision._kernels).
         rho = np.array([b.shape.core_radius for b in bodies])
         half = np.array([b.shape.half_length for b in bodies])
         bound = rho + half  # bounding-sphere radius about the core centre
@@ -332,17 +311,13 @@ class CollisionDistance(InequalityTerm):
         exact = np.array([b.shape.exact_core for b in bodies], dtype=bool)
         is_box = np.array([b.shape.kind == "box" for b in bodies], dtype=bool)
         ea, eb = exact[pa], exact[pb]
+        exact_pair = ea & eb  # sphere/capsule pairs: the second-order correction is exact for them
+        method = np.full(P, M_FCL, dtype=np.intp)
         if narrow_phase == "auto":
             # Closed form: sphere/capsule pairs, and sphere/capsule–box pairs (the box taking the place of a core).
-            self._closed = (ea & eb) | (ea & is_box[pb]) | (is_box[pa] & eb)
-        else:
-            self._closed = np.zeros(P, dtype=bool)
-        self._boxy = self._closed & ~(ea & eb)  # closed-form pairs with a real box
-        self._any_box = bool(self._boxy.any())
-        self._all_closed = bool(self._closed.all())
-        self._none_closed = not bool(self._closed.any())
-        self._flip = ~ea  # box closed form: the segment side is body b
-        seg = np.where(ea, pa, pb)
+            method[(ea & is_box[pb]) | (is_box[pa] & eb)] = M_BOX
+            method[exact_pair] = M_SEGMENTS
+        seg = np.where(ea, pa, pb)  # box closed form: the segment side (body b when a is the box)
         box = np.where(ea, pb, pa)
         hbox = np.zeros((nb, 3))  # every body as a box: half extents, and the radius around them
         rbox = np.zeros(nb)
@@ -353,22 +328,20 @@ class CollisionDistance(InequalityTerm):
                 hbox[i, 2] = b.shape.half_length
                 rbox[i] = b.shape.radius
         a2, e2 = half[pa] ** 2, half[pb] ** 2  # |u_a|², |u_b|²: half axes have a fixed length
-        K = np.zeros((P, 14))
-        K[:, _K_E] = e2
-        K[:, _K_AE] = a2 * e2
-        K[:, _K_INV_E] = 1.0 / np.maximum(e2, 1e-300)
-        K[:, _K_INV_A] = 1.0 / np.maximum(a2, 1e-300)
-        K[:, _K_RHO_SUM] = rho[pa] + rho[pb]
-        K[:, _K_RHO_A] = rho[pa]
-        K[:, _K_RHO_B] = rho[pb]
-        K[:, _K_SEG_RHO] = rho[seg]
-        K[:, _K_BOX_R] = rbox[box]
-        K[:, _K_BOX_H] = hbox[box]
-        K[:, _K_DRIFT_A] = rbox[pa]
-        K[:, _K_DRIFT_B] = rbox[pb]
+        K = np.zeros((P, N_K))
+        K[:, K_E] = e2
+        K[:, K_AE] = a2 * e2
+        K[:, K_INV_E] = 1.0 / np.maximum(e2, 1e-300)
+        K[:, K_INV_A] = 1.0 / np.maximum(a2, 1e-300)
+        K[:, K_RHO_SUM] = rho[pa] + rho[pb]
+        K[:, K_RHO_A] = rho[pa]
+        K[:, K_RHO_B] = rho[pb]
+        K[:, K_SEG_RHO] = rho[seg]
+        K[:, K_BOX_R] = rbox[box]
+        K[:, K_BOX_H:K_BOX_H + 3] = hbox[box]
+        K[:, K_DRIFT_A] = rbox[pa]
+        K[:, K_DRIFT_B] = rbox[pb]
         self._K = K
-        self._exact_pair = ea & eb  # sphere/capsule pairs: the second-order correction is exact for them
-        self._any_exact = bool(self._exact_pair.any())
         self._swap = np.array([FCL_RANK[bodies[i].shape.kind] > FCL_RANK[bodies[j].shape.kind]
                                for i, j in zip(pa, pb)], dtype=bool)
         # Robot bodies' cores in their joint frames, homogeneous: columns (centre, 1) and (half axis, 0).
@@ -385,7 +358,9 @@ class CollisionDistance(InequalityTerm):
         body_slot = np.array([slot_of[b.joint] for b in bodies], dtype=np.intp)
         self._body_slot = body_slot
         self._robot_slot = body_slot[:n_robot]
-        self._I = np.stack([pa, pb, seg, box, body_slot[pa], body_slot[pb]], axis=1) if P else np.zeros((0, 6), np.intp)
+        obstacle_of_pair = np.where([k == "obstacle" for k in kinds], pb - n_robot, -1) if P else np.zeros(0, np.intp)
+        self._I = (np.stack([pa, pb, seg, box, body_slot[pa], body_slot[pb], method, obstacle_of_pair, exact_pair],
+                            axis=1).astype(np.intp) if P else np.zeros((0, N_I), np.intp))
         self._H = np.zeros((len(self._moving_joints) + 1, 4, 4))
         self._H[0] = np.eye(4)
         self._oMi_refs: list = []
@@ -397,22 +372,20 @@ class CollisionDistance(InequalityTerm):
                 if s != 0:
                     jm = model.joints[s]
                     self._masks[k + 1, jm.idx_v: jm.idx_v + jm.nv] = 1.0
-        self._JJ = np.empty((12, nv))
         self._CU = np.zeros((nb, 2, 3))  # world core of every body: centre, half axis
         self._Rt = np.tile(np.eye(3), (nb, 1, 1))  # world → shape rotation of every body (box closed form)
         self._Rt_local = np.array([np.array(b.placement.rotation).T for b in bodies[:n_robot]]).reshape(-1, 3, 3)
-        self._Rt_stamp = -1
-        # Obstacle motion, refreshed when an obstacle's version changes.
+        # Obstacle motion (o, ȯ, ω, ö, ω̇ per row), refreshed when an obstacle's version changes.
         n_obs = len(self.obstacles)
         self._obs_versions = [-1] * n_obs
-        self._obs_pos = np.zeros((n_obs, 3))
-        self._obs_vel = np.zeros((n_obs, 6))  # (ȯ, ω)
-        self._obs_acc = np.zeros((n_obs, 6))  # (ö, ω̇)
-        self._obs_moving = False
-        self._obs_rotating = False
+        self._obs = np.zeros((n_obs, 15))
         # Contact fallback memory: pair indices and normals of the last evaluated step.
         self._prev_ids = np.zeros(0, dtype=np.intp)
         self._prev_n = _E3
+        # Kernel outputs per pair (squared core-centre distances; narrow phase of the candidates).
+        self._dsq = np.zeros(P)
+        self._narrow_out = np.zeros((P, 10))
+        self._status = np.zeros(P, dtype=np.int8)
         # python-fcl objects, created on first use; transforms refreshed once per step (per version) per body.
         self._fcl_objects: list = [None] * nb
         self._fcl_stamp = [-1] * nb
@@ -421,7 +394,6 @@ class CollisionDistance(InequalityTerm):
         self._cache_key = None
         self._cache_kin = None
         self._cache: _Evaluation | None = None
-        self._dsq = np.zeros(P)
         self.active_pairs = np.zeros(0, dtype=np.intp)
         self._empty_C = np.zeros((0, nv))
 
@@ -439,7 +411,6 @@ class CollisionDistance(InequalityTerm):
     # ------------------------------------------------------------------ steps
     def _sync_obstacles(self) -> None:
         n_robot = self._n_robot
-        changed = False
         for k, o in enumerate(self.obstacles):
             if o.version != self._obs_versions[k]:
                 self._obs_versions[k] = o.version
@@ -447,18 +418,15 @@ class CollisionDistance(InequalityTerm):
                 self._CU[n_robot + k, 0] = pose.translation
                 self._CU[n_robot + k, 1] = pose.rotation[:, 2] * o.shape.half_length
                 self._Rt[n_robot + k] = np.array(pose.rotation).T
-                self._obs_pos[k] = o.position
-                self._obs_vel[k, :3] = o.linear_velocity
-                self._obs_vel[k, 3:] = o.angular_velocity
-                self._obs_acc[k, :3] = o.linear_acceleration
-                self._obs_acc[k, 3:] = o.angular_acceleration
-                changed = True
-        if changed:
-            self._obs_moving = bool(self._obs_vel.any() or self._obs_acc.any())
-            self._obs_rotating = bool(self._obs_vel[:, 3:].any() or self._obs_acc[:, 3:].any())
+                row = self._obs[k]
+                row[:3] = o.position
+                row[3:6] = o.linear_velocity
+                row[6:9] = o.angular_velocity
+                row[9:12] = o.linear_acceleration
+                row[12:] = o.angular_acceleration
 
     def _update_robot(self, kin: Kinematics) -> None:
-        """Joint placements, ᴬJ and ᴬJ̇ from the step's kinematics; world cores of the robot bodies."""
+        """Joint placements and ᴬJ̇ from the step's kinematics (the kernel derives the robot bodies' world cores)."""
         kin.jacobian_time_variation()  # shared: computed once per update for every term that needs it
         if kin.data is not self._data:
             # Live references to the joint placements (tolist() keeps references; reading ``.np``
@@ -469,9 +437,6 @@ class CollisionDistance(InequalityTerm):
         H = self._H
         for k, M in self._oMi_refs:
             H[k] = M.np
-        if self._n_robot:
-            world = np.matmul(H.take(self._robot_slot, 0)[:, :3, :], self._core_local)  # (n_robot, 3, 2)
-            self._CU[: self._n_robot] = world.transpose(0, 2, 1)
 
     def _fcl_object(self, body: int):
         obj = self._fcl_objects[body]
@@ -494,100 +459,9 @@ class CollisionDistance(InequalityTerm):
                 obj.setTranslation(rot.dot(b.placement.translation) + Hj[:3, 3])
         return obj
 
-    def _normals(self, delta, norm, idx, flip=None):
-        """Unit normals ``delta/norm``; rows with ``norm ≈ 0`` take the contact fallback (returned mask)."""
-        if np.count_nonzero(norm > 1e-9) == norm.size:
-            return delta / norm[:, None], None
-        ok = norm > 1e-9
-        fallback = ~ok
-        n = np.zeros_like(delta)
-        n[ok] = delta[ok] / norm[ok, None]
-        for k in np.flatnonzero(fallback):
-            n[k] = self._fallback_normal(int(idx[k]))
-            if flip is not None and flip[k]:
-                n[k] = -n[k]
-        return n, fallback
-
-    def _narrow_exact(self, idx: np.ndarray):
-        """Closed form on the cores for sphere/capsule pairs ``idx`` (segment_closest_points, fused)."""
-        I, K, CU = self._I.take(idx, 0), self._K.take(idx, 0), self._CU
-        A, B = CU.take(I[:, _I_A], 0), CU.take(I[:, _I_B], 0)
-        ca, ua, cb, ub = A[:, 0], A[:, 1], B[:, 0], B[:, 1]
-        r = ca - cb
-        b = (ua * ub).dot(_ONES3)
-        c = (ua * r).dot(_ONES3)
-        f = (ub * r).dot(_ONES3)
-        # σ = clamp((b f − c e)/(a e − b²)), τ = clamp((b σ + f)/e), σ = clamp((b τ − c)/a)
-        denom = K[:, _K_AE] - b * b
-        np.maximum(denom, 1e-300, out=denom)
-        sig = b * f
-        sig -= c * K[:, _K_E]
-        sig /= denom
-        np.maximum(sig, -1.0, out=sig)
-        np.minimum(sig, 1.0, out=sig)
-        tau = b * sig
-        tau += f
-        tau *= K[:, _K_INV_E]
-        np.maximum(tau, -1.0, out=tau)
-        np.minimum(tau, 1.0, out=tau)
-        sig = b * tau
-        sig -= c
-        sig *= K[:, _K_INV_A]
-        np.maximum(sig, -1.0, out=sig)
-        np.minimum(sig, 1.0, out=sig)
-        core_a = ua * sig[:, None]
-        core_a += ca
-        core_b = ub * tau[:, None]
-        core_b += cb
-        delta = core_a - core_b
-        norm = np.sqrt((delta * delta).dot(_ONES3))
-        d = norm - K[:, _K_RHO_SUM]
-        n, fallback = self._normals(delta, norm, idx)
-        wa = K[:, _K_RHO_A, None] * n
-        np.subtract(core_a, wa, out=wa)
-        wb = K[:, _K_RHO_B, None] * n
-        wb += core_b
-        return d, n, wa, wb, fallback, None
-
-    def _refresh_rotations(self) -> None:
-        """World → shape rotations of the robot bodies (only the box closed form needs them)."""
-        if self._Rt_stamp != self._stamp and self._n_robot:
-            self._Rt_stamp = self._stamp
-            Hrot_t = self._H.take(self._robot_slot, 0)[:, :3, :3].transpose(0, 2, 1)
-            np.matmul(self._Rt_local, Hrot_t, out=self._Rt[: self._n_robot])
-
-    def _narrow_box(self, idx: np.ndarray):
-        """Closed form for pairs ``idx`` when some involve a box: the segment side against the box side
-        (a sphere or capsule on the box side is a flat box around its core, with its radius added)."""
-        self._refresh_rotations()
-        I, K, CU = self._I.take(idx, 0), self._K.take(idx, 0), self._CU
-        S = CU.take(I[:, _I_SEG], 0)
-        box = I[:, _I_BOX]
-        p, q = segment_box_closest_points(S[:, 0], S[:, 1], CU[:, 0].take(box, 0), self._Rt.take(box, 0),
-                                          K[:, _K_BOX_H])
-        delta = p - q  # from the box side to the segment side
-        norm = np.sqrt((delta * delta).dot(_ONES3))
-        d = norm - K[:, _K_SEG_RHO]
-        d -= K[:, _K_BOX_R]
-        flip = self._flip.take(idx)
-        to_fcl = None
-        if np.count_nonzero(norm > 1e-9) != norm.size:
-            inside = (norm <= 1e-9) & self._boxy.take(idx)
-            if np.count_nonzero(inside):
-                to_fcl = inside  # a core inside a box: fcl gives the penetration depth
-                norm = np.where(inside, 1.0, norm)
-        n, fallback = self._normals(delta, norm, idx, flip)
-        w_seg = K[:, _K_SEG_RHO, None] * n
-        np.subtract(p, w_seg, out=w_seg)
-        w_box = K[:, _K_BOX_R, None] * n
-        w_box += q
-        if np.count_nonzero(flip):
-            f = flip[:, None]
-            return d, np.where(f, -n, n), np.where(f, w_box, w_seg), np.where(f, w_seg, w_box), fallback, to_fcl
-        return d, n, w_seg, w_box, fallback, to_fcl
-
     def _narrow_fcl(self, idx: np.ndarray):
-        """python-fcl for pairs ``idx`` (sphere < capsule < box < cylinder order for fcl's dedicated solvers)."""
+        """python-fcl for pairs ``idx`` (sphere < capsule < box < cylinder order for fcl's dedicated solvers):
+        ``(d, n, w_a, w_b, fallback)``."""
         import fcl
 
         if self._fcl_result is None:
@@ -608,54 +482,32 @@ class CollisionDistance(InequalityTerm):
         sep = np.sqrt((diff * diff).dot(_ONES3))
         tol = self.contact_tolerance
         # Contact or penetration: fcl's witness points give no reliable direction there.
-        sep_ok = np.where((d > tol) & (sep > tol), sep, 0.0)
-        n, fallback = self._normals(diff, sep_ok, idx)
-        return d, n, wa, wb, fallback, None
-
-    def _fallback_normal(self, p: int) -> np.ndarray:
-        """Contact direction (from b to a) of pair p: its normal of the last step, else between the closest
-        points of the cores, else between the centres."""
-        hit = np.flatnonzero(self._prev_ids == p)
-        if hit.size:
-            return self._prev_n[hit[0]].copy()
-        i, j = self._pa[p], self._pb[p]
-        CU = self._CU
-        return fallback_normal(CU[i, 0], CU[i, 1], CU[j, 0], CU[j, 1])
+        sep_ok = (d > tol) & (sep > tol) & (sep > 1e-9)
+        n = np.zeros_like(diff)
+        n[sep_ok] = diff[sep_ok] / sep[sep_ok, None]
+        fallback = ~sep_ok
+        for k in np.flatnonzero(fallback).tolist():
+            n[k] = _kernels.contact_normal(int(idx[k]), self._I, self._CU, self._prev_ids, self._prev_n)
+        return d, n, wa, wb, fallback
 
     def _narrow(self, idx: np.ndarray):
         """(idx, d, n, w_a, w_b, fallback) for pairs ``idx``, reordered: closed-form pairs first, then fcl."""
-        if self._all_closed:
-            cf, fc = idx, None
-        elif self._none_closed:
-            cf, fc = None, idx
-        else:
-            m = self._closed.take(idx)
-            cf, fc = idx[m], idx[~m]
-        parts = []
-        if cf is not None and cf.size:
-            if self._any_box and np.count_nonzero(self._boxy.take(cf)):
-                *res, to_fcl = self._narrow_box(cf)
-                if to_fcl is not None:
-                    keep = ~to_fcl
-                    res = [x if x is None else x[keep] for x in res]
-                    fc = cf[to_fcl] if fc is None else np.concatenate((fc, cf[to_fcl]))
-                    cf = cf[keep]
-            else:
-                *res, _ = self._narrow_exact(cf)
-            parts.append((cf, res))
-        if fc is not None and fc.size:
-            parts.append((fc, self._narrow_fcl(fc)[:5]))
-        if not parts:
-            return idx[:0], _E0, _E3, _E3, _E3, _B0
-        if len(parts) == 1:
-            ids, (d, n, wa, wb, fb) = parts[0]
-            if fb is None:
-                fb = np.zeros(ids.size, dtype=bool)
-            return ids, d, n, wa, wb, fb
-        ids = np.concatenate([x[0] for x in parts])
-        d, n, wa, wb = (np.concatenate([x[1][k] for x in parts]) for k in range(4))
-        fb = np.concatenate([np.zeros(x[0].size, dtype=bool) if x[1][4] is None else x[1][4] for x in parts])
-        return ids, d, n, wa, wb, fb
+        d, n, wa, wb, status = _kernels.narrow_phase(idx, self._I, self._K, self._CU, self._Rt, self._prev_ids,
+                                                     self._prev_n)
+        return self._with_fcl(idx, d, n, wa, wb, status)
+
+    def _with_fcl(self, idx, d, n, wa, wb, status):
+        """Completes a closed-form narrow phase (in ``idx`` order) with python-fcl for the pairs it left
+        (status ``S_FCL``); those go last, pairs without a closed form before cores found inside a box."""
+        fallback = status == S_FALLBACK
+        fc = status == S_FCL
+        if not np.count_nonzero(fc):
+            return idx, d, n, wa, wb, fallback
+        no_closed = self._I[idx, I_METHOD] == M_FCL
+        fcl_ids = np.concatenate((idx[fc & no_closed], idx[fc & ~no_closed]))
+        ok = ~fc
+        parts = zip((idx, d, n, wa, wb, fallback), (fcl_ids, *self._narrow_fcl(fcl_ids)))
+        return tuple(np.concatenate((closed[ok], fcl)) for closed, fcl in parts)
 
     def _evaluate(self, kin: Kinematics) -> _Evaluation:
         # Keyed on the state itself: an update at the same (q, v) (an env measuring the robot for its
@@ -665,166 +517,36 @@ class CollisionDistance(InequalityTerm):
         if kin is self._cache_kin and key == self._cache_key:
             return self._cache
         self._cache_kin = kin
-        self._sync_obstacles()
-        v = kin.v
-        self._update_robot(kin)
-        self._stamp += 1
-        C = self._CU[:, 0]
-        dc = C.take(self._pa, 0)
-        dc -= C.take(self._pb, 0)
-        dsq = (dc * dc).dot(_ONES3)
-        self._dsq = dsq
-        cand = (dsq < self._broad_sq).nonzero()[0]
-        if cand.size == 0:
-            return self._store(key, _Evaluation(cand, _E0, _E0, _E3, _E3, _E3, self._empty_C, _E0, _B0, cand))
-        ids, d, n, wa, wb, fb = self._narrow(cand)
-        self._prev_ids, self._prev_n = ids, n  # contact fallback memory for the next step
-        narrow_idx = ids
-        keep = d < self.influence_distance
-        if np.count_nonzero(keep) != keep.size:
-            ids, d, n, wa, wb, fb = ids[keep], d[keep], n[keep], wa[keep], wb[keep], fb[keep]
-        M = ids.size
-        if M == 0:
-            return self._store(key, _Evaluation(ids, d, d, n, wa, wb, self._empty_C, d, fb, narrow_idx))
-        rows, lower, ddot = self._rows(ids, d, n, wa, wb, v)
-        return self._store(key, _Evaluation(ids, d, ddot, n, wa, wb, rows, lower, fb, narrow_idx))
-
-    def _rows(self, ids, d, n, wa, wb, v):
-        """Rows nᵀ(J_{w_a} − J_{w_b}), their lower bounds and ḋ for the pairs ``ids`` (see the module docstring).
-
-        Per pair side (joint slot k, spatial twist (v_s, ω) = ᴬJ_k v, drift A = ᴬJ̇_k v, drift point p):
-        ``s = [n; p × n]`` gives the row ``sᵀ ᴬJ_k`` and ``nᵀ a_p = sᵀ A + v_sᵀ (n × ω) + (ω·n)(ω·p) − |ω|² (n·p)``.
-        """
-        M = ids.size
-        M2 = 2 * M
-        data = self._data
-        J = data.J
-        JJ = self._JJ
-        np.multiply(J, v, out=JJ[:6])
-        np.multiply(data.dJ, v, out=JJ[6:])
-        I = self._I.take(ids, 0)
-        K = self._K.take(ids, 0)
-        masks = self._masks.take(I[:, _I_SLOT_A:].T.ravel(), 0)  # (2M, nv), a sides then b sides
-        TA = masks.dot(JJ.T)  # (2M, 12): spatial twist (v_s, ω) and drift A = ᴬJ̇ v of each side's joint
-        second = self.second_order and self._any_exact
-        # R[i] (2M, 3), i = n, p, ω (, u, u̇, Δ̇, p − c): one batched Gram product gives every dot product.
-        R = np.empty((7 if second else 3, M2, 3))
-        R[0, :M] = n
-        R[0, M:] = n
-        # Drift points: the core points p_a = w_a + ρ_a n, p_b = w_b − ρ_b n of swept-sphere shapes (the
-        # witness points themselves for boxes and cylinders). A surface point's own centripetal
-        # acceleration along n (ρ|ω × n|²) is no change of d: a capsule spinning about its axis keeps
-        # its distance, its surface points do not.
-        P = R[1]
-        np.multiply(n, K[:, _K_DRIFT_A, None], out=P[:M])
-        P[:M] += wa
-        np.multiply(n, K[:, _K_DRIFT_B, None], out=P[M:])
-        np.subtract(wb, P[M:], out=P[M:])
-        R[2] = TA[:, 3:6]
-        omega = R[2]
-        # [n]× (p, ω) = (n × p, n × ω).
-        X = np.matmul(R[0].dot(_SKEW_T).reshape(-1, 3, 3), R[1:3].transpose(1, 2, 0))
-        S = np.empty((M2, 6))
-        S[:, :3] = R[0]
-        np.negative(X[:, :, 0], out=S[:, 3:])  # s = [n; p × n]
-        SJ = S.dot(J)
-        SJ *= masks
-        rows = SJ[:M] - SJ[M:]  # nᵀ (J_{w_a} − J_{w_b}), (M, nv)
-        ddot = rows.dot(v)
-        moving = self._obs_moving and bool(np.count_nonzero(obst := self._is_obstacle_pair.take(ids)))
-        if second:
-            CU = self._CU.take(I[:, :2].T.ravel(), 0)  # each side's core (centre, half axis)
-            R[3] = CU[:, 1]
-            # [ω]× (p, u) = (ω × p, ω × u)
-            Z = np.matmul(omega.dot(_SKEW_T).reshape(-1, 3, 3), R[1:4:2].transpose(1, 2, 0))
-            pdot = Z[:, :, 0] + TA[:, :3]  # ṗ = v_s + ω × p
-            R[4] = Z[:, :, 1]  # u̇ = ω × u
-            if moving:
-                k = self._obs_of_pair.take(ids[obst])
-                vel6 = self._obs_vel.take(k, 0)
-                rows_b = np.flatnonzero(obst) + M
-                pdot[rows_b] = vel6[:, :3] + _cross(vel6[:, 3:], P[rows_b] - self._obs_pos.take(k, 0))
-                R[4, rows_b] = _cross(vel6[:, 3:], R[3, rows_b])
-            np.subtract(pdot[:M], pdot[M:], out=R[5, :M])  # Δ̇
-            R[5, M:] = R[5, :M]
-            np.subtract(P, CU[:, 0], out=R[6])
-        G = np.matmul(R.transpose(1, 0, 2), R.transpose(1, 2, 0))  # G[:, i, j] = r_i · r_j
-        # nᵀ a_p = sᵀ A + v_sᵀ (n × ω) + (ω·n)(ω·p) − |ω|² (n·p)
-        side = (S * TA[:, 6:]).dot(_ONES6)
-        side += (TA[:, :3] * X[:, :, 1]).dot(_ONES3)
-        side += G[:, 2, 0] * G[:, 2, 1]
-        side -= G[:, 2, 2] * G[:, 0, 1]
-        drift = side[:M] - side[M:]
-        if moving:
-            k = self._obs_of_pair.take(ids[obst])
-            vel6, acc6 = self._obs_vel.take(k, 0), self._obs_acc.take(k, 0)
-            vel, acc = vel6[:, :3], acc6[:, :3]
-            if self._obs_rotating:
-                rel = P[M:][obst] - self._obs_pos.take(k, 0)  # the obstacle's drift point
-                w_o = vel6[:, 3:]
-                vel = vel + _cross(w_o, rel)
-                acc = acc + _cross(acc6[:, 3:], rel) + _cross(w_o, _cross(w_o, rel))
-            nb = n[obst]
-            ddot[obst] -= (nb * vel).dot(_ONES3)
-            drift[obst] -= (nb * acc).dot(_ONES3)
-        if second:
-            drift += self._curvature(ids, d, K, R, G, M)
-        lower = d - self.safety_distance
-        lower *= -self.kp
-        lower -= drift
-        lower -= self.kd * ddot
-        return rows, lower, ddot
-
-    def _curvature(self, ids, d, K, R, G, M):
-        """Second-order part of d̈ that ``nᵀ(a_{p_a} − a_{p_b})`` misses, exact for sphere/capsule pairs (0 for others).
-
-        With the core distance δ = d + ρ_a + ρ_b between the cores' closest points p_a(σ), p_b(τ),
-        their relative velocity Δ̇ (as material points), ``ṅ = Δ̇⊥/δ`` and the segments' half axes
-        u_a, u_b (``u̇ = ω × u``), the envelope theorem on δ(t) = min_{σ,τ} |p_a(σ) − p_b(τ)| gives::
-
-            δ̈ = nᵀ(p̈_a − p̈_b) + |Δ̇⊥|²/δ − gᵀ H⁻¹ g          (over the unclamped parameters)
-            g = [ṅ·u_a + n·u̇_a;  −(ṅ·u_b + n·u̇_b)],   H = [[|u_a⊥|², −u_a⊥·u_b⊥], [·, |u_b⊥|²]]/δ
-
-        The middle term is the normal's rotation (≥ 0), the last the witness points' sliding (≤ 0).
-        ``R[i]`` holds n, p, ω, u, u̇, Δ̇, p − c per side (a sides, then b sides), ``G`` their dot products.
-        """
-        nu, ndd, uu = G[:, 0, 3], G[:, 0, 5], G[:, 3, 3]
-        inv_delta = d + K[:, _K_RHO_SUM]
-        np.maximum(inv_delta, 1e-9, out=inv_delta)
-        np.divide(1.0, inv_delta, out=inv_delta)
-        inv2 = np.concatenate((inv_delta, inv_delta))
-        ndd_a = ndd[:M]
-        tangential = G[:M, 5, 5] - ndd_a * ndd_a
-        tangential *= inv_delta  # |Δ̇⊥|²/δ
-        g = G[:, 3, 5] - ndd * nu
-        g *= inv2
-        g += G[:, 0, 4]  # ṅ·u + n·u̇ per side
-        h = uu - nu * nu
-        h *= inv2  # |u⊥|²/δ per side
-        # A parameter is free (its closest point inside the segment) unless clamped at an end.
-        free = np.abs(G[:, 3, 6]) < uu * (1.0 - 1e-9)
-        free &= h > 1e-12
-        g *= free
-        h[~free] = 1.0
-        g1, g2 = g[:M], g[M:]  # (the sign of g2 cancels in the quadratic form below with h12's sign)
-        h11, h22 = h[:M], h[M:]
-        uab = (R[3, :M] * R[3, M:]).dot(_ONES3)
-        h12 = uab - nu[:M] * nu[M:]  # −H₁₂ δ: with g2 → −g2 the form keeps h12's sign this way
-        h12 *= inv_delta
-        h12 *= free[:M] & free[M:]
-        # gᵀH⁻¹g for the 2×2 (regularized: near-parallel free segments have no unique closest points).
-        det = h11 * h22 - h12 * h12 + 1e-9 * h11 * h22
-        corr = h22 * g1 * g1 - 2.0 * h12 * g1 * g2 + h11 * g2 * g2
-        corr /= det
-        tangential -= corr
-        if not self._exact_pair.all():
-            tangential *= self._exact_pair.take(ids)
-        return tangential
-
-    def _store(self, key, ev: "_Evaluation") -> "_Evaluation":
+        ev = self._evaluate_state(kin)
         self._cache_key, self._cache = key, ev
         self.active_pairs = ev.idx
         return ev
+
+    def _evaluate_state(self, kin: Kinematics) -> _Evaluation:
+        """Steps 1–4 of the module docstring at ``kin``'s state: one compiled call, plus python-fcl (in Python,
+        then the rows' kernel) when a candidate pair needs it."""
+        self._sync_obstacles()
+        self._update_robot(kin)
+        self._stamp += 1
+        data, v = self._data, kin.v
+        n_fcl, cand, normals, ids, d, C, lower, ddot = _kernels.evaluate(
+            self._H, self._core_local, self._Rt_local, self._robot_slot, self._CU, self._Rt, self._I, self._K,
+            self._broad_sq, self._prev_ids, self._prev_n, data.J, data.dJ, v, self._masks, self._obs,
+            self.influence_distance, self.safety_distance, self.kp, self.kd, self.second_order,
+            self._dsq, self._narrow_out, self._status)
+        if n_fcl:
+            m = cand.size
+            out = self._narrow_out[:m]
+            cand, d, normals, wa, wb, _ = self._with_fcl(cand, out[:, 0].copy(), out[:, 1:4].copy(),
+                                                         out[:, 4:7].copy(), out[:, 7:10].copy(), self._status[:m])
+            keep = d < self.influence_distance
+            ids, d = cand[keep], d[keep]
+            C, lower, ddot = _kernels.rows(ids, d, normals[keep], wa[keep], wb[keep], self._I, self._K, self._CU,
+                                           data.J, data.dJ, v, self._masks, self._obs, self.safety_distance, self.kp,
+                                           self.kd, self.second_order)
+        if cand.size:  # contact fallback memory for the next step
+            self._prev_ids, self._prev_n = cand, normals
+        return _Evaluation(ids, d, ddot, C, lower, np.full(ids.size, np.inf), cand)
 
     # ------------------------------------------------------------- interface
     def compute(self, kin: Kinematics) -> LinearInequality:
@@ -833,10 +555,9 @@ class CollisionDistance(InequalityTerm):
         Rows follow :attr:`active_pairs`; ``upper`` is +inf. No pair in range gives zero rows.
         """
         ev = self._evaluate(kin)
-        M = ev.idx.size
-        if M == 0:
+        if ev.idx.size == 0:
             return LinearInequality(self._empty_C, _E0, _E0)
-        return LinearInequality(ev.C, ev.lower, np.full(M, np.inf))
+        return LinearInequality(ev.C, ev.lower, ev.upper)
 
     def rates(self, kin: Kinematics) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(active_pairs, d, ḋ)`` of the rows at the current state (m, m/s)."""

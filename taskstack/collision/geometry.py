@@ -30,6 +30,7 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
+from ._kernels import core_direction
 from .shapes import Shape
 
 #: Order in which pairs are handed to fcl (fcl's dedicated algorithms take the lower rank first).
@@ -185,13 +186,15 @@ def core_of(shape: Shape, pose: pin.SE3) -> tuple[np.ndarray, np.ndarray, float]
 
 
 def fallback_normal(ca, ua, cb, ub) -> np.ndarray:
-    """A direction from b to a for shapes in contact: between the closest points of the cores, else the centres, else +z."""
-    pa, pb = segment_closest_points(ca[None], ua[None], cb[None], ub[None])
-    for vec in (pa[0] - pb[0], ca - cb):
-        norm = float(np.linalg.norm(vec))
-        if norm > 1e-9:
-            return vec / norm
-    return np.array([0.0, 0.0, 1.0])
+    """A direction from b to a for shapes in contact: between the closest points of the cores, else the centres, else +z.
+
+    (The compiled :func:`taskstack.collision._kernels.core_direction`, which the collision term uses too.)
+    """
+    return np.array(core_direction(_triple(ca), _triple(ua), _triple(cb), _triple(ub)))
+
+
+def _triple(x) -> tuple[float, float, float]:
+    return float(x[0]), float(x[1]), float(x[2])
 
 
 def core_distance(shape_a: Shape, pose_a: pin.SE3, shape_b: Shape, pose_b: pin.SE3) -> Proximity:
