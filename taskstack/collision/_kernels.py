@@ -152,12 +152,11 @@ def core_direction(ca, ua, cb, ub):
 
 
 @njit(cache=True, nogil=True)
-def contact_normal(p, I, CU, prev_ids, prev_n):
-    """Contact direction (tuple, from b to a) of pair ``p``: its normal of the previous evaluation
-    (``prev_ids``, ``prev_n``), else :func:`core_direction` of the two bodies' world cores ``CU``."""
-    for k in range(prev_ids.shape[0]):
-        if prev_ids[k] == p:
-            return _row(prev_n, k, 0)
+def contact_normal(p, I, CU, prev):
+    """Contact direction (tuple, from b to a) of pair ``p``: its normal of the previous evaluation (``prev``,
+    see :func:`remember_normals`), else :func:`core_direction` of the two bodies' world cores ``CU``."""
+    if prev[p, 3] != 0.0:
+        return _row(prev, p, 0)
     a, b = I[p, I_A], I[p, I_B]
     return core_direction(_vec(CU, a, 0), _vec(CU, a, 1), _vec(CU, b, 0), _vec(CU, b, 1))
 
@@ -219,7 +218,7 @@ def _segment_box(c, u, bc, Rt, bx, h, work):
 
 
 @njit(**_INLINE)
-def _narrow_pair(p, I, K, CU, Rt, prev_ids, prev_n, out, r, work):
+def _narrow_pair(p, I, K, CU, Rt, prev, out, r, work):
     """Closed-form narrow phase of pair ``p``: writes ``(d, n, w_a, w_b)`` to ``out[r]`` (10 columns) and
     returns the pair's status (``work``: scratch, ≥ 18).
 
@@ -257,7 +256,7 @@ def _narrow_pair(p, I, K, CU, Rt, prev_ids, prev_n, out, r, work):
     elif method == M_BOX:
         return S_FCL
     else:
-        n = contact_normal(p, I, CU, prev_ids, prev_n)
+        n = contact_normal(p, I, CU, prev)
         status = S_FALLBACK
     w_a = _sub(pa, _scale(rho_a, n))
     w_b = _axpy(rho_b, n, pb)
@@ -273,7 +272,7 @@ def _narrow_pair(p, I, K, CU, Rt, prev_ids, prev_n, out, r, work):
 
 
 @njit(cache=True, nogil=True)
-def narrow_phase(idx, I, K, CU, Rt, prev_ids, prev_n):
+def narrow_phase(idx, I, K, CU, Rt, prev):
     """Closed-form narrow phase of the pairs ``idx``: ``(d, n, w_a, w_b, status)`` in ``idx`` order.
 
     ``d`` (m), unit normal ``n`` from b to a, witness points ``w_a``, ``w_b`` (world, m); rows with
@@ -284,8 +283,21 @@ def narrow_phase(idx, I, K, CU, Rt, prev_ids, prev_n):
     status = np.zeros(m, dtype=np.int8)
     work = np.empty(18)
     for r in range(m):
-        status[r] = _narrow_pair(idx[r], I, K, CU, Rt, prev_ids, prev_n, out, r, work)
+        status[r] = _narrow_pair(idx[r], I, K, CU, Rt, prev, out, r, work)
     return out[:, 0].copy(), out[:, 1:4].copy(), out[:, 4:7].copy(), out[:, 7:10].copy(), status
+
+
+@njit(cache=True, nogil=True)
+def remember_normals(prev, ids, n):
+    """The contact memory for the next evaluation: ``prev`` (P, 4) gets the normals ``n`` of the pairs ``ids``
+    (columns 0–2) and 1 in column 3; every other pair's column 3 is set to 0."""
+    for p in range(prev.shape[0]):
+        prev[p, 3] = 0.0
+    for r in range(ids.shape[0]):
+        p = ids[r]
+        for k in range(3):
+            prev[p, k] = n[r, k]
+        prev[p, 3] = 1.0
 
 
 # ---------------------------------------------------------------- rows
@@ -360,8 +372,8 @@ def _curvature(p, d, n, Pa, Pb, ta, tb, I, K, CU, T, obs):
 def rows(ids, d, n, wa, wb, I, K, CU, J, dJ, v, masks, obs, safety, kp, kd, second):
     """Rows, lower bounds and ḋ of the pairs ``ids`` (distances ``d``, normals ``n``, witness points).
 
-    Returns ``(C, lower, ddot)``: ``C = nᵀ(J_{w_a} − J_{w_b})`` (M, nv) in m/rad, ``lower`` (M,)
-    in m/s² for ``C q̈ ≥ lower``, ``ḋ`` (M,) in m/s. ``J``, ``dJ``: ᴬJ and ᴬJ̇ (6, nv); ``v``
+    Returns ``(C, R)``: ``C = nᵀ(J_{w_a} − J_{w_b})`` (M, nv) in m/rad and the rows of ``R`` (4, M):
+    ``d`` (m), ``lower`` (m/s², for ``C q̈ ≥ lower``), ``ḋ`` (m/s) and ``upper = +inf``. ``J``, ``dJ``: ᴬJ and ᴬJ̇ (6, nv); ``v``
     (nv,) rad/s; ``safety`` d_s (m), ``kp`` (1/s²), ``kd`` (1/s); ``second``: add the
     second-order correction for sphere/capsule pairs (:func:`_curvature`).
 
@@ -383,8 +395,7 @@ def rows(ids, d, n, wa, wb, I, K, CU, J, dJ, v, masks, obs, safety, kp, kd, seco
                     T[k, j] += J[j, i] * vi
                     T[k, 6 + j] += dJ[j, i] * vi
     C = np.empty((M, nv))
-    lower = np.empty(M)
-    ddot = np.empty(M)
+    R = np.empty((4, M))
     for m in range(M):
         p = ids[m]
         nm = _row(n, m, 0)
@@ -414,14 +425,16 @@ def rows(ids, d, n, wa, wb, I, K, CU, J, dJ, v, masks, obs, safety, kp, kd, seco
             drift -= _dot(nm, _add(_add(_row(obs, o, 9), _cross(_row(obs, o, 12), rel)), _cross(om, wxr)))
         if second and I[p, I_EXACT]:
             drift += _curvature(p, d[m], nm, Pa, Pb, ta, tb, I, K, CU, T, obs)
-        ddot[m] = rate
-        lower[m] = -kp * (d[m] - safety) - drift - kd * rate
-    return C, lower, ddot
+        R[0, m] = d[m]
+        R[1, m] = -kp * (d[m] - safety) - drift - kd * rate
+        R[2, m] = rate
+        R[3, m] = np.inf
+    return C, R
 
 
 # ---------------------------------------------------------------- one evaluation
 @njit(cache=True, nogil=True)
-def evaluate(H, core_local, Rt_local, robot_slot, CU, Rt, I, K, broad_sq, prev_ids, prev_n,
+def evaluate(H, core_local, Rt_local, robot_slot, CU, Rt, I, K, broad_sq, prev,
              J, dJ, v, masks, obs, influence, safety, kp, kd, second, dsq, narrow, status):
     """One evaluation of the term: world cores, broad phase, closed-form narrow phase, rows.
 
@@ -432,10 +445,11 @@ def evaluate(H, core_local, Rt_local, robot_slot, CU, Rt, I, K, broad_sq, prev_i
     with ``dsq < broad_sq``) the narrow phase ``(d, n, w_a, w_b)`` into ``narrow`` (P, 10) and
     the status into ``status`` (P,), candidate by candidate.
 
-    Returns ``(n_fcl, cand, n, rows_ids, rows_d, C, lower, ddot)``: the number of candidates
-    that need python-fcl, the candidates and their normals (the contact memory of the next
-    evaluation) and, only when ``n_fcl == 0``, the rows of :func:`rows` for the candidates with
-    ``d < influence`` (else those four are empty).
+    Returns ``(n_fcl, cand, rows_ids, C, R)``: the number of candidates that need python-fcl,
+    the candidates and, only when ``n_fcl == 0``, the rows of :func:`rows` for the candidates
+    with ``d < influence`` (else empty); then the candidates' normals are also the contact
+    memory ``prev`` of the next evaluation (:func:`remember_normals`, kept when there is no
+    candidate).
     """
     for i in range(robot_slot.shape[0]):
         k = robot_slot[i]
@@ -461,18 +475,17 @@ def evaluate(H, core_local, Rt_local, robot_slot, CU, Rt, I, K, broad_sq, prev_i
     n_rows = 0
     work = np.empty(18)
     for r in range(m):
-        st = _narrow_pair(cand[r], I, K, CU, Rt, prev_ids, prev_n, narrow, r, work)
+        st = _narrow_pair(cand[r], I, K, CU, Rt, prev, narrow, r, work)
         status[r] = st
         if st == S_FCL:
             n_fcl += 1
         elif narrow[r, 0] < influence:
             n_rows += 1
     cand = cand[:m].copy()
-    normals = narrow[:m, 1:4].copy()
-    nv = J.shape[1]
     if n_fcl:
-        e = np.zeros(0, dtype=np.intp)
-        return n_fcl, cand, normals, e, np.zeros(0), np.zeros((0, nv)), np.zeros(0), np.zeros(0)
+        return n_fcl, cand, np.zeros(0, dtype=np.intp), np.zeros((0, J.shape[1])), np.zeros((4, 0))
+    if m:
+        remember_normals(prev, cand, narrow[:, 1:4])
     ids = np.empty(n_rows, dtype=np.intp)
     d = np.empty(n_rows)
     n = np.empty((n_rows, 3))
@@ -488,5 +501,5 @@ def evaluate(H, core_local, Rt_local, robot_slot, CU, Rt, I, K, broad_sq, prev_i
                 wa[k, j] = narrow[r, 4 + j]
                 wb[k, j] = narrow[r, 7 + j]
             k += 1
-    C, lower, ddot = rows(ids, d, n, wa, wb, I, K, CU, J, dJ, v, masks, obs, safety, kp, kd, second)
-    return n_fcl, cand, normals, ids, d, C, lower, ddot
+    C, R = rows(ids, d, n, wa, wb, I, K, CU, J, dJ, v, masks, obs, safety, kp, kd, second)
+    return n_fcl, cand, ids, C, R

@@ -148,7 +148,6 @@ class _Evaluation(NamedTuple):
 
 
 _E0 = np.zeros(0)
-_E3 = np.zeros((0, 3))
 _ONES3 = np.ones(3)
 
 
@@ -379,9 +378,8 @@ class CollisionDistance(InequalityTerm):
         n_obs = len(self.obstacles)
         self._obs_versions = [-1] * n_obs
         self._obs = np.zeros((n_obs, 15))
-        # Contact fallback memory: pair indices and normals of the last evaluated step.
-        self._prev_ids = np.zeros(0, dtype=np.intp)
-        self._prev_n = _E3
+        # Contact fallback memory: per pair its normal of the last evaluated step, and 1 if it had one.
+        self._prev = np.zeros((P, 4))
         # Kernel outputs per pair (squared core-centre distances; narrow phase of the candidates).
         self._dsq = np.zeros(P)
         self._narrow_out = np.zeros((P, 10))
@@ -487,13 +485,12 @@ class CollisionDistance(InequalityTerm):
         n[sep_ok] = diff[sep_ok] / sep[sep_ok, None]
         fallback = ~sep_ok
         for k in np.flatnonzero(fallback).tolist():
-            n[k] = _kernels.contact_normal(int(idx[k]), self._I, self._CU, self._prev_ids, self._prev_n)
+            n[k] = _kernels.contact_normal(int(idx[k]), self._I, self._CU, self._prev)
         return d, n, wa, wb, fallback
 
     def _narrow(self, idx: np.ndarray):
         """(idx, d, n, w_a, w_b, fallback) for pairs ``idx``, reordered: closed-form pairs first, then fcl."""
-        d, n, wa, wb, status = _kernels.narrow_phase(idx, self._I, self._K, self._CU, self._Rt, self._prev_ids,
-                                                     self._prev_n)
+        d, n, wa, wb, status = _kernels.narrow_phase(idx, self._I, self._K, self._CU, self._Rt, self._prev)
         return self._with_fcl(idx, d, n, wa, wb, status)
 
     def _with_fcl(self, idx, d, n, wa, wb, status):
@@ -529,24 +526,24 @@ class CollisionDistance(InequalityTerm):
         self._update_robot(kin)
         self._stamp += 1
         data, v = self._data, kin.v
-        n_fcl, cand, normals, ids, d, C, lower, ddot = _kernels.evaluate(
+        n_fcl, cand, ids, C, R = _kernels.evaluate(
             self._H, self._core_local, self._Rt_local, self._robot_slot, self._CU, self._Rt, self._I, self._K,
-            self._broad_sq, self._prev_ids, self._prev_n, data.J, data.dJ, v, self._masks, self._obs,
+            self._broad_sq, self._prev, data.J, data.dJ, v, self._masks, self._obs,
             self.influence_distance, self.safety_distance, self.kp, self.kd, self.second_order,
             self._dsq, self._narrow_out, self._status)
         if n_fcl:
             m = cand.size
             out = self._narrow_out[:m]
-            cand, d, normals, wa, wb, _ = self._with_fcl(cand, out[:, 0].copy(), out[:, 1:4].copy(),
-                                                         out[:, 4:7].copy(), out[:, 7:10].copy(), self._status[:m])
+            cand, d, n, wa, wb, _ = self._with_fcl(cand, out[:, 0].copy(), out[:, 1:4].copy(), out[:, 4:7].copy(),
+                                                   out[:, 7:10].copy(), self._status[:m])
             keep = d < self.influence_distance
-            ids, d = cand[keep], d[keep]
-            C, lower, ddot = _kernels.rows(ids, d, normals[keep], wa[keep], wb[keep], self._I, self._K, self._CU,
-                                           data.J, data.dJ, v, self._masks, self._obs, self.safety_distance, self.kp,
-                                           self.kd, self.second_order)
-        if cand.size:  # contact fallback memory for the next step
-            self._prev_ids, self._prev_n = cand, normals
-        return _Evaluation(ids, d, ddot, C, lower, np.full(ids.size, np.inf), cand)
+            ids = cand[keep]
+            C, R = _kernels.rows(ids, d[keep], n[keep], wa[keep], wb[keep], self._I, self._K, self._CU, data.J,
+                                 data.dJ, v, self._masks, self._obs, self.safety_distance, self.kp, self.kd,
+                                 self.second_order)
+            _kernels.remember_normals(self._prev, cand, n)  # contact fallback memory for the next step
+        d, lower, ddot, upper = R
+        return _Evaluation(ids, d, ddot, C, lower, upper, cand)
 
     # ------------------------------------------------------------- interface
     def compute(self, kin: Kinematics) -> LinearInequality:
