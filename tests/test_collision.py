@@ -5,7 +5,8 @@ This file is the specification of ``taskstack.collision``:
 * **Geometry.** Distances between spheres and capsules from python-fcl and
   from the term's closed form equal independent analytic values (computed
   here, not by the library); the capsule–box closed form equals a dense
-  search. Fitted link capsules enclose the URDF collision meshes.
+  search, and the term's compiled narrow phase equals these functions.
+  Fitted link capsules enclose the URDF collision meshes.
 * **Pairs.** Self-collision pairs leave out rigidly attached and adjacent
   links, pairs touching at the neutral configuration, and the SRDF's disabled
   pairs; they keep e.g. Panda link1–link6 and hand–link2.
@@ -185,6 +186,39 @@ def test_capsule_box_closed_form_equals_dense_search():
         prox = fcl_distance(cap, pin.SE3(np.column_stack([x, np.cross(axis, x), axis]), c[k]),
                             Shape.box(2 * half[k]), pin.SE3(rot[k], centre[k]))
         assert prox.distance == pytest.approx(got[k] - 0.01, abs=3e-3)
+
+
+def test_term_narrow_phase_equals_the_geometry_functions(panda):
+    """The term's compiled narrow phase (taskstack.collision._kernels) gives what the numpy functions of
+    taskstack.collision.geometry give for every sphere/capsule and sphere/capsule–box pair of random scenes,
+    also in penetration: the same distance (1e-12 m), witness points and normal."""
+    rng = np.random.default_rng(12)
+    cm = robot_collision_model(panda)
+    checked = penetrating = boxes = 0
+    for _ in range(30):
+        q = panda.random_configuration(rng, 0.1)
+        kin = kinematics(panda, q, rng.normal(size=panda.nv))
+        obstacles = scene_near_hand(panda, rng, q)
+        term = CollisionDistance(panda, obstacles, self_collision=True)
+        term.compute(kin)
+        poses = {o.name: (o.shape, o.shape_pose) for o in obstacles}
+        for link in cm.links:
+            fs = kin.frame(panda.frame_id(link))
+            shape = cm.shapes(link)[0]
+            poses[link] = (shape, pin.SE3(fs.rotation, fs.position) * shape.placement)
+        for rep in term.pair_reports(kin, all_pairs=True):
+            (sa, pa), (sb, pb) = poses[rep.body_a], poses[rep.body_b]
+            expected = core_distance(sa, pa, sb, pb)
+            if rep.fallback or expected.fallback:
+                continue
+            assert rep.distance == pytest.approx(expected.distance, abs=1e-12)
+            for got, want in ((rep.witness_a, expected.witness_a), (rep.witness_b, expected.witness_b),
+                              (rep.normal, expected.normal)):
+                assert np.allclose(got, want, atol=1e-9), (rep.body_a, rep.body_b)
+            checked += 1
+            penetrating += rep.distance < 0
+            boxes += "box" in (sa.kind, sb.kind)
+    assert checked > 1000 and penetrating >= 30 and boxes >= 100
 
 
 @pytest.mark.parametrize("name", ["panda", "ur5"])

@@ -35,7 +35,14 @@ constants below):
 * ``H`` (slots, 4, 4): world placements of the moving joints (slot 0: identity);
 * ``masks`` (slots, nv): 1 where a column of ᴬJ moves the slot's joint;
 * ``obs`` (n_obs, 15): per obstacle its origin ``o`` (m), ``ȯ`` (m/s), ``ω``
-  (rad/s), ``ö`` (m/s²), ``ω̇`` (rad/s²), all in the world frame.
+  (rad/s), ``ö`` (m/s²), ``ω̇`` (rad/s²), all in the world frame;
+* ``prev`` (P, 4): the contact memory, per pair its unit normal of the last
+  evaluation that had candidates and 1 if the pair was one of them
+  (:func:`remember_normals`).
+
+On the Panda scene above :func:`evaluate` takes about 5 µs: about 1.5 µs for
+the candidates' narrow phase and rows, most of the rest for numba's argument
+checks and the boxing of the returned arrays.
 
 They are written as explicit loops and 3-vectors as tuples of floats
 (``_dot``, ``_cross``, ...: registers, where array views would cost a
@@ -71,6 +78,7 @@ _TINY = 1e-300
 _CONTACT = 1e-9  # core separation (m) below which the normal cannot be read from the closest points
 
 
+# Small helpers are inlined at numba's IR level (a little faster than leaving it to LLVM, a little slower to compile).
 _INLINE = dict(cache=True, nogil=True, inline="always")
 
 

@@ -18,7 +18,8 @@ Two ways to get the distance ``d`` (m), the witness points ``w_a``, ``w_b``
   give ``d = ‖p_a − p_b‖ − ρ_a − ρ_b``, ``n = (p_a − p_b)/‖p_a − p_b‖``,
   ``w_a = p_a − ρ_a n``, ``w_b = p_b + ρ_b n``; for sphere/capsule pairs also in
   penetration (d < 0) as long as the cores do not intersect. Vectorized over
-  pairs; used by the collision term for every pair it covers.
+  pairs (numpy); the collision term runs the same algorithms compiled, pair by
+  pair, in :mod:`taskstack.collision._kernels` (the tests check that both agree).
 
 Both conventions agree: ``w_a − w_b = d n`` (so ``n = (w_a − w_b)/d`` when ``d ≠ 0``).
 """
