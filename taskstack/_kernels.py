@@ -819,3 +819,38 @@ def level_squared_residuals(B, r, x, starts, stops):
             s += e * e
         out[k] = s
     return out
+
+
+@njit(cache=True, nogil=True)
+def strict_level(M, r, x_hat, Z, eps, first, C, lower, upper, G, h, LG, Lh, rank_tol, lock, solve, big, max_iter):
+    """One level of the strict hierarchy (eq. 1.9) in a single compiled call.
+
+    Builds the level's QP on z — :func:`equality_level` when the level has no
+    inequality rows (``G``) and inherits no inequality locks (``LG``), which
+    also tries the unconstrained minimizer; :func:`inequality_level_qp`
+    otherwise — and, with ``solve``, solves it by :func:`dual_active_set_qp`
+    and applies the result (:func:`advance`).
+
+    Returns:
+        ``(solved, x_hat, Z, slack, H, g, rows, lo, hi, MZ)``: when solved, the new
+        x̂ and Z and the level's slacks ``max(s, 0)`` (ms,); otherwise x̂ and Z unchanged and
+        the QP ``min ½yᵀHy + gᵀy s.t. lo ≤ rows·y ≤ hi`` for the caller's back-end.
+    """
+    nz = Z.shape[1]
+    ms = G.shape[0]
+    if ms == 0 and LG.shape[0] == 0:
+        solved, x1, Z1, H, g, rows, lo, hi, MZ = equality_level(M, r, x_hat, Z, eps, first, C, lower, upper,
+                                                                rank_tol, lock)
+        if solved:
+            return True, x1, Z1, np.zeros(0), H, g, rows, lo, hi, MZ
+    else:
+        MZ, H, g, rows, lo, hi = inequality_level_qp(M, r, x_hat, Z, eps, first, C, lower, upper, G, h, LG, Lh)
+    if solve:
+        status, y, _ = dual_active_set_qp(H, g, rows, lo, hi, big, max_iter)
+        if status == QP_OPTIMAL:
+            x1, Z1 = advance(x_hat, Z, y, MZ, rank_tol, lock)
+            slack = np.zeros(ms)
+            for i in range(ms):
+                slack[i] = max(y[nz + i], 0.0)
+            return True, x1, Z1, slack, H, g, rows, lo, hi, MZ
+    return False, x_hat, Z, np.zeros(ms), H, g, rows, lo, hi, MZ

@@ -52,13 +52,13 @@ from typing import Iterable, NamedTuple, Sequence
 
 import numpy as np
 
-from ._kernels import advance, equality_level, inequality_level_qp, level_squared_residuals
+from ._kernels import advance, level_squared_residuals, strict_level
 from ._validation import as_scalar
 from .constraints import LinearInequality
 from .exceptions import InvalidParameterError
 from .inequalities import InequalityTerm
 from .kinematics import Kinematics
-from .solvers.backends import DEFAULT_SOLVER, INF, QPBackend, SolveStatus, make_backend
+from .solvers.backends import DEFAULT_SOLVER, INF, DualActiveSetBackend, QPBackend, SolveStatus, make_backend
 from .tasks.base import LeastSquaresTerm, Task, is_identity_weight
 
 MODES = ("strict", "soft")
@@ -539,37 +539,32 @@ class TaskStack:
                 continue
             first = k == 0  # x̂ = 0, Z = I: no hard-row widening (see rows_in_free_space)
             lock = k < last
-            if not ms and not locks_h.size:
-                # Equality level: normal equations, hard rows and the unconstrained minimizer in one
-                # compiled call; if that minimizer breaks a hard row, the QP on z decides.
-                solved, x_hat, Z, H_z, g_z, Cz, lo_z, hi_z, MZ = equality_level(
-                    M, r, x_hat, Z, eps, first, Ch, lh, uh, self.rank_tol, lock)
-                if solved:
-                    statuses.append(SolveStatus.OPTIMAL)
+            backend = self._backend(k)
+            compiled = isinstance(backend, DualActiveSetBackend)
+            # Set-up (and, with the compiled back-end, solve and update) of the level in one call. An
+            # equality level first tries its unconstrained minimizer; other back-ends get the QP.
+            solved, x_new, Z_new, slack, H, g, C, lo, hi, MZ = strict_level(
+                M, r, x_hat, Z, eps, first, Ch, lh, uh, self._no_rows if G is None else G,
+                _EMPTY if h is None else h, locks_G, locks_h, self.rank_tol, lock, compiled, INF,
+                backend.max_iter if compiled else 0)
+            if not solved:
+                res = backend.solve(H, g, None, None, C, lo, hi, validate=False)
+                if not res.ok:
+                    # Keep what the levels above achieved; this level adds no locks.
+                    statuses.append(res.status)
                     slacks.append(0.0)
-                    nz = Z.shape[1]
                     continue
-                res = self._backend(k).solve(H_z, g_z, None, None, Cz, lo_z, hi_z, validate=False)
-            else:
-                # Inequality rows of this level (with slack) and inequality locks from above.
-                MZ, H, g, C, lo, hi = inequality_level_qp(
-                    M, r, x_hat, Z, eps, first, Ch, lh, uh, self._no_rows if G is None else G,
-                    _EMPTY if h is None else h, locks_G, locks_h)
-                res = self._backend(k).solve(H, g, None, None, C, lo, hi, validate=False)
-            statuses.append(res.status)
-            if not res.ok:
-                # Keep what the levels above achieved; this level adds no locks.
-                slacks.append(0.0)
-                continue
-            if ms:
+                # x̂ ← x̂ + Z z; the rank part of MZ is locked, Z keeps the directions it leaves free.
+                x_new, Z_new = advance(x_hat, Z, res.x, MZ, self.rank_tol, lock)
                 slack = np.maximum(res.x[nz:], 0.0)
+            statuses.append(SolveStatus.OPTIMAL)
+            x_hat, Z = x_new, Z_new
+            nz = Z.shape[1]
+            if ms:
                 slacks.append(float(slack.max()))
                 locks_G, locks_h = np.vstack((locks_G, G)), np.concatenate((locks_h, h + slack))
             else:
                 slacks.append(0.0)
-            # x̂ ← x̂ + Z z; the rank part of MZ is locked, Z keeps the directions it leaves free.
-            x_hat, Z = advance(x_hat, Z, res.x, MZ, self.rank_tol, lock)
-            nz = Z.shape[1]
         return x_hat, statuses, slacks, free
 
     def _eye(self, n: int) -> np.ndarray:
