@@ -46,7 +46,7 @@ START = {
 ELBOW = {"ur5": "forearm_link", "panda": "panda_link4"}
 
 #: The native QP back-ends; priority semantics must not depend on the choice.
-NATIVE_SOLVERS = ["proxqp", "quadprog", "daqp"]
+NATIVE_SOLVERS = ["dual_active_set", "proxqp", "quadprog", "daqp"]
 
 
 # --------------------------------------------------------------------------- synthetic stacks
@@ -520,6 +520,39 @@ def test_top_level_half_space_holds_while_a_lower_target_lies_beyond_it(panda):
     final = frame_position(panda, traj.q_final, "panda_hand_tcp")
     np.testing.assert_allclose(final[:2], target[:2], atol=5e-3)
     assert final[2] == pytest.approx(z0 + d_s, abs=5e-3)
+
+
+def test_compiled_level_path_and_an_external_solver_give_the_same_hierarchy(panda):
+    """The default back-end sets up, solves and updates a strict level in one compiled call; daqp gets the
+    same QPs through ``backend.solve``. Along a closed-loop run with an active half-space on level 1 and
+    joint bounds hard (so every level's QP has active rows), both give the same q̈ and level reports."""
+    q0 = START["panda"]
+    tcp = frame_position(panda, q0, "panda_hand_tcp")
+    z0 = tcp[2] - 0.1
+
+    def build(solver):
+        plane = ts.PointHalfSpace(panda, "panda_hand_tcp", origin=[0.0, 0.0, z0], normal=[0, 0, 1],
+                                  safety_distance=0.05, kp=100.0, name="table")
+        reach = ts.PositionTask(panda, "panda_hand_tcp", tcp + np.array([0.2, -0.1, -0.3]), kp=20.0, name="reach")
+        posture = ts.PostureTask(panda, q0, kp=1.0, name="posture")
+        return ts.TaskStack(panda, [[plane], reach, posture], hard=[ts.JointBounds(panda, dt=0.01)], solver=solver)
+
+    compiled, external = build(ts.DEFAULT_SOLVER), build("daqp")
+    q, v = q0.copy(), np.zeros(panda.nv)
+    active_steps = 0
+    for _ in range(150):
+        a = compiled.step(q, v)
+        b = external.step(q, v)
+        assert a.ok and b.ok
+        np.testing.assert_allclose(a.qdd, b.qdd, rtol=1e-6, atol=1e-6)
+        for la, lb in zip(a.levels, b.levels):
+            assert la.residual == pytest.approx(lb.residual, rel=1e-6, abs=1e-6)
+            assert la.slack == pytest.approx(lb.slack, rel=1e-6, abs=1e-6)
+            assert la.free_dof == lb.free_dof
+        rows = a.inequalities["table"]
+        active_steps += bool(abs(rows.C[0] @ a.qdd - rows.lower[0]) < 1e-6)
+        q, v = ts.integrate(panda.model, q, v, a.qdd, 0.01)
+    assert active_steps >= 20  # the half-space row was binding on a good part of the run
 
 
 def test_level_report_residual_and_cost_are_those_of_the_levels_weighted_tasks(panda):
