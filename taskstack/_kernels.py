@@ -854,3 +854,39 @@ def strict_level(M, r, x_hat, Z, eps, first, C, lower, upper, G, h, LG, Lh, rank
                 slack[i] = max(y[nz + i], 0.0)
             return True, x1, Z1, slack, H, g, rows, lo, hi, MZ
     return False, x_hat, Z, np.zeros(ms), H, g, rows, lo, hi, MZ
+
+
+@njit(cache=True, nogil=True)
+def one_sided_rows(C, lower, upper, big):
+    """Rows ``G x ≤ h`` equivalent to ``lower ≤ C x ≤ upper``: ``C x ≤ upper`` for every finite upper side,
+    then ``−C x ≤ −lower`` for every finite lower side (a side with ``|bound| ≥ big`` or ±inf is absent).
+
+    Returns:
+        ``(G, h, has_nan)``: ``has_nan`` flags a NaN bound (such a row would otherwise vanish silently).
+    """
+    m, n = C.shape
+    has_nan = False
+    count = 0
+    for i in range(m):
+        if math.isnan(lower[i]) or math.isnan(upper[i]):
+            has_nan = True
+        if upper[i] < big:
+            count += 1
+        if lower[i] > -big:
+            count += 1
+    G = np.empty((count, n))
+    h = np.empty(count)
+    k = 0
+    for i in range(m):
+        if upper[i] < big:
+            for j in range(n):
+                G[k, j] = C[i, j]
+            h[k] = upper[i]
+            k += 1
+    for i in range(m):
+        if lower[i] > -big:
+            for j in range(n):
+                G[k, j] = -C[i, j]
+            h[k] = -lower[i]
+            k += 1
+    return G, h, has_nan

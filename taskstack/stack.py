@@ -52,7 +52,7 @@ from typing import Iterable, NamedTuple, Sequence
 
 import numpy as np
 
-from ._kernels import advance, level_squared_residuals, strict_level
+from ._kernels import advance, level_squared_residuals, one_sided_rows, strict_level
 from ._validation import as_scalar
 from .constraints import LinearInequality
 from .exceptions import InvalidParameterError
@@ -157,15 +157,6 @@ def _as_level(item, index: int) -> Level:
     if other:
         raise InvalidParameterError(f"level {index} holds objects that are neither tasks nor inequality terms: {other}")
     return Level(tasks, None, ineqs, f"level {index}")
-
-
-def _one_sided(ineq: LinearInequality) -> tuple[np.ndarray, np.ndarray]:
-    """Rows ``G x ≤ h`` equivalent to ``lower ≤ C x ≤ upper`` (infinite sides dropped)."""
-    hi = ineq.upper < INF
-    lo = ineq.lower > -INF
-    G = np.vstack([ineq.C[hi], -ineq.C[lo]])
-    h = np.concatenate([ineq.upper[hi], -ineq.lower[lo]])
-    return G, h
 
 
 class TaskStack:
@@ -348,12 +339,13 @@ class TaskStack:
             for term in lvl.inequalities:
                 rowset = computed(term)
                 ineqs[term.name] = rowset
-                if math.isnan(_reduce(rowset.lower)) or math.isnan(_reduce(rowset.upper)):
-                    nan_bounds[k] = True  # _one_sided would silently drop a NaN row
-                G, h = _one_sided(rowset)
+                G, h, has_nan = one_sided_rows(rowset.C, rowset.lower, rowset.upper, INF)
+                nan_bounds[k] |= has_nan  # a NaN bound would otherwise drop its row silently
                 Gs.append(G)
                 hs.append(h)
-            if Gs:
+            if len(Gs) == 1:
+                level_ineqs.append((Gs[0], hs[0]))
+            elif Gs:
                 level_ineqs.append((np.vstack(Gs), np.concatenate(hs)))
             else:
                 level_ineqs.append(None)
