@@ -17,6 +17,7 @@ them per level; these kernels do one level's work in one call instead.
 * :func:`equality_level` — all of the above for a level without inequality
   rows, in one call; :func:`advance` applies a QP's solution;
   :func:`inequality_level_qp` builds a level's QP with slacks and locks;
+  :func:`compiled_level` sets up, solves and applies a level in one call;
 * :func:`dual_active_set_qp` — the default QP back-end (Goldfarb–Idnani);
 * :func:`task_point_kinematics`, :func:`task_point_terms`,
   :func:`joint_acceleration_bounds` — the per-step terms of the common tasks.
@@ -473,7 +474,7 @@ def equilibrate_rows(C, lower, upper, big):
 
 
 @njit(cache=True, nogil=True)
-def inequality_level_qp(M, r, x_hat, Z, eps, first, C, lower, upper, G, h, LG, Lh):
+def inequality_level_qp(M, r, x_hat, Z, eps, first, C, lower, upper, G, h, LG, Lh, with_slack):
     """One strict level's QP on ``y = (z, s)`` when it has inequality rows or inherits inequality locks.
 
     Variables: ``z`` (nz) in ``x = x̂ + Z z`` and one slack per row of the
@@ -485,15 +486,18 @@ def inequality_level_qp(M, r, x_hat, Z, eps, first, C, lower, upper, G, h, LG, L
              G Z z − s ≤ h − G x̂
 
     Hard rows and locks are widened to keep ``z = 0`` feasible and lose their
-    constant rows unless ``first`` (see :func:`rows_in_free_space`).
+    constant rows unless ``first`` (see :func:`rows_in_free_space`). Without
+    ``with_slack`` there are no slack variables: the level's rows are hard,
+    ``G Z z ≤ h − G x̂`` (``y = z``).
 
     Returns:
-        ``(MZ, H, g, rows, lo, hi)`` for ``min ½yᵀHy + gᵀy s.t. lo ≤ rows·y ≤ hi``.
+        ``(MZ, H, g, rows, lo, hi, feasible)`` for ``min ½yᵀHy + gᵀy s.t. lo ≤ rows·y ≤ hi``;
+        ``feasible`` is False when, without slack, a constant row cannot hold.
     """
     MZ, Hz, gz = level_normal_equations(M, r, x_hat, Z, eps, first)
     nz = Z.shape[1]
     ms = G.shape[0]
-    n = nz + ms
+    n = nz + ms if with_slack else nz
     widen = not first
     Cz, clo, chi = rows_in_free_space(C, lower, upper, Z, x_hat, widen)
     no_lower = np.full(LG.shape[0], -np.inf)
@@ -502,7 +506,22 @@ def inequality_level_qp(M, r, x_hat, Z, eps, first, C, lower, upper, G, h, LG, L
     Gx = _matvec(G, x_hat)
     n_hard = Cz.shape[0]
     n_lock = Lz.shape[0]
-    total = n_hard + n_lock + ms
+    # Without slack, a row of the level's own that the locks made constant (max |G Z| ≤ 1e-12) either
+    # holds for every z (dropped) or for none (the hard QP is infeasible: feasible = False).
+    keep = np.ones(ms, dtype=np.bool_)
+    feasible = True
+    n_own = ms
+    if not with_slack:
+        for i in range(ms):
+            big_entry = 0.0
+            for j in range(nz):
+                big_entry = max(big_entry, abs(GZ[i, j]))
+            if not big_entry > _CONSTANT_ROW:
+                keep[i] = False
+                n_own -= 1
+                if h[i] - Gx[i] < -1e-12 * max(1.0, abs(h[i])):
+                    feasible = False
+    total = n_hard + n_lock + n_own
     H = np.zeros((n, n))
     g = np.zeros(n)
     for i in range(nz):
@@ -524,14 +543,18 @@ def inequality_level_qp(M, r, x_hat, Z, eps, first, C, lower, upper, G, h, LG, L
             rows[n_hard + i, j] = Lz[i, j]
         lo[n_hard + i] = -np.inf
         hi[n_hard + i] = lhi[i]
-    base = n_hard + n_lock
+    row = n_hard + n_lock
     for i in range(ms):
+        if not keep[i]:
+            continue
         for j in range(nz):
-            rows[base + i, j] = GZ[i, j]
-        rows[base + i, nz + i] = -1.0
-        lo[base + i] = -np.inf
-        hi[base + i] = h[i] - Gx[i]
-    return MZ, H, g, rows, lo, hi
+            rows[row, j] = GZ[i, j]
+        if with_slack:
+            rows[row, nz + i] = -1.0
+        lo[row] = -np.inf
+        hi[row] = h[i] - Gx[i]
+        row += 1
+    return MZ, H, g, rows, lo, hi, feasible
 
 
 # Status codes of dual_active_set_qp.
@@ -822,38 +845,57 @@ def level_squared_residuals(B, r, x, starts, stops):
 
 
 @njit(cache=True, nogil=True)
-def strict_level(M, r, x_hat, Z, eps, first, C, lower, upper, G, h, LG, Lh, rank_tol, lock, solve, big, max_iter):
-    """One level of the strict hierarchy (eq. 1.9) in a single compiled call.
+def compiled_level(M, r, x_hat, Z, eps, first, C, lower, upper, G, h, LG, Lh, rank_tol, lock, big, max_iter):
+    """One level of the strict hierarchy (eq. 1.9), set up, solved and applied in a single compiled call.
 
-    Builds the level's QP on z — :func:`equality_level` when the level has no
-    inequality rows (``G``) and inherits no inequality locks (``LG``), which
-    also tries the unconstrained minimizer; :func:`inequality_level_qp`
-    otherwise — and, with ``solve``, solves it by :func:`dual_active_set_qp`
-    and applies the result (:func:`advance`).
+    * A level without inequality rows (``G``) or inherited inequality locks
+      (``LG``): :func:`equality_level` (its unconstrained minimizer), else its
+      QP with the hard rows.
+    * A level with inequality rows and no equality task rows (M has 0 rows):
+      first its rows as hard rows — if they can hold, the slack is exactly 0
+      and x is the least-norm point that satisfies them, the lexicographic
+      optimum (min ‖s‖, then ε‖x‖²) that the slack QP only approaches to O(ε);
+      only if that QP is infeasible, the slack QP.
+    * Otherwise the slack QP (:func:`inequality_level_qp`): the level's cost and
+      its slack ½‖s‖² are traded in one QP, as DESIGN.md section 3 defines.
+
+    QPs go to :func:`dual_active_set_qp`.
 
     Returns:
-        ``(solved, x_hat, Z, slack, H, g, rows, lo, hi, MZ)``: when solved, the new
-        x̂ and Z and the level's slacks ``max(s, 0)`` (ms,); otherwise x̂ and Z unchanged and
-        the QP ``min ½yᵀHy + gᵀy s.t. lo ≤ rows·y ≤ hi`` for the caller's back-end.
+        ``(solved, x_hat, Z, slack)``: the new x̂ (rad/s²), free basis Z and the level's
+        slacks ``max(s, 0)`` (ms,) — or ``solved`` False (the QP failed; x̂, Z unchanged) and
+        the caller solves the level through its back-end's fallback.
     """
-    nz = Z.shape[1]
     ms = G.shape[0]
+    nz = Z.shape[1]
     if ms == 0 and LG.shape[0] == 0:
         solved, x1, Z1, H, g, rows, lo, hi, MZ = equality_level(M, r, x_hat, Z, eps, first, C, lower, upper,
                                                                 rank_tol, lock)
         if solved:
-            return True, x1, Z1, np.zeros(0), H, g, rows, lo, hi, MZ
-    else:
-        MZ, H, g, rows, lo, hi = inequality_level_qp(M, r, x_hat, Z, eps, first, C, lower, upper, G, h, LG, Lh)
-    if solve:
+            return True, x1, Z1, np.zeros(0)
         status, y, _ = dual_active_set_qp(H, g, rows, lo, hi, big, max_iter)
         if status == QP_OPTIMAL:
             x1, Z1 = advance(x_hat, Z, y, MZ, rank_tol, lock)
-            slack = np.zeros(ms)
-            for i in range(ms):
-                slack[i] = max(y[nz + i], 0.0)
-            return True, x1, Z1, slack, H, g, rows, lo, hi, MZ
-    return False, x_hat, Z, np.zeros(ms), H, g, rows, lo, hi, MZ
+            return True, x1, Z1, np.zeros(0)
+        return False, x_hat, Z, np.zeros(0)
+    if ms > 0 and M.shape[0] == 0:
+        MZ, H, g, rows, lo, hi, feasible = inequality_level_qp(M, r, x_hat, Z, eps, first, C, lower, upper, G, h,
+                                                               LG, Lh, False)
+        if feasible:
+            status, y, _ = dual_active_set_qp(H, g, rows, lo, hi, big, max_iter)
+            if status == QP_OPTIMAL:
+                x1, Z1 = advance(x_hat, Z, y, MZ, rank_tol, lock)
+                return True, x1, Z1, np.zeros(ms)
+    MZ, H, g, rows, lo, hi, _ = inequality_level_qp(M, r, x_hat, Z, eps, first, C, lower, upper, G, h, LG, Lh,
+                                                    True)
+    status, y, _ = dual_active_set_qp(H, g, rows, lo, hi, big, max_iter)
+    if status == QP_OPTIMAL:
+        x1, Z1 = advance(x_hat, Z, y, MZ, rank_tol, lock)
+        slack = np.zeros(ms)
+        for i in range(ms):
+            slack[i] = max(y[nz + i], 0.0)
+        return True, x1, Z1, slack
+    return False, x_hat, Z, np.zeros(ms)
 
 
 @njit(cache=True, nogil=True)

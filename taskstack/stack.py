@@ -39,6 +39,19 @@ feasible: the levels above may sit on a bound up to their solver's tolerance,
 and a lower level must never fail over it. Rows the locks made constant
 (``C Z ≈ 0``) are dropped.
 
+A level with inequality rows but no equality task first solves with its
+rows as hard rows: if they can hold, ``s_k* = 0`` exactly and ``x`` is the
+least-norm point that satisfies them — the lexicographic optimum (least
+‖s‖, then least ε‖x‖²) that the one-QP slack formulation above only
+approaches to O(ε) (there ``s = λ``, the rows' multipliers, which ε makes
+small but not zero). Only if the hard QP is infeasible does the slack QP
+decide. A level with equality tasks trades its cost against its slack in one
+QP, as written above.
+
+Each level is one compiled call with the default back-end
+(:func:`taskstack._kernels.compiled_level`); other back-ends get the same
+QPs through ``backend.solve``.
+
 Robustness: a level whose rows are not finite is skipped and reported
 ``NON_FINITE_INPUT`` (the levels above keep their solution); non-finite hard
 rows fail the whole step. A level that fails keeps the solution above it.
@@ -52,17 +65,19 @@ from typing import Iterable, NamedTuple, Sequence
 
 import numpy as np
 
-from ._kernels import advance, level_squared_residuals, one_sided_rows, strict_level
+from ._kernels import (advance, compiled_level, equality_level, inequality_level_qp, level_squared_residuals,
+                       one_sided_rows)
 from ._validation import as_scalar
 from .constraints import LinearInequality
 from .exceptions import InvalidParameterError
 from .inequalities import InequalityTerm
 from .kinematics import Kinematics
-from .solvers.backends import DEFAULT_SOLVER, INF, DualActiveSetBackend, QPBackend, SolveStatus, make_backend
+from .solvers.backends import DEFAULT_SOLVER, INF, DualActiveSetBackend, QPBackend, QPResult, SolveStatus, make_backend
 from .tasks.base import LeastSquaresTerm, Task, is_identity_weight
 
 MODES = ("strict", "soft")
 _EMPTY = np.zeros(0)
+_SOLVED = QPResult(_EMPTY, SolveStatus.OPTIMAL)  # a level its unconstrained minimizer settled
 _reduce = np.add.reduce
 
 
@@ -532,23 +547,21 @@ class TaskStack:
             first = k == 0  # x̂ = 0, Z = I: no hard-row widening (see rows_in_free_space)
             lock = k < last
             backend = self._backend(k)
-            compiled = isinstance(backend, DualActiveSetBackend)
-            # Set-up (and, with the compiled back-end, solve and update) of the level in one call. An
-            # equality level first tries its unconstrained minimizer; other back-ends get the QP.
-            solved, x_new, Z_new, slack, H, g, C, lo, hi, MZ = strict_level(
-                M, r, x_hat, Z, eps, first, Ch, lh, uh, self._no_rows if G is None else G,
-                _EMPTY if h is None else h, locks_G, locks_h, self.rank_tol, lock, compiled, INF,
-                backend.max_iter if compiled else 0)
+            G = self._no_rows if G is None else G
+            h = _EMPTY if h is None else h
+            solved = False
+            if isinstance(backend, DualActiveSetBackend):
+                # Set-up, solve and update of the level in one compiled call.
+                solved, x_new, Z_new, slack = compiled_level(M, r, x_hat, Z, eps, first, Ch, lh, uh, G, h, locks_G,
+                                                             locks_h, self.rank_tol, lock, INF, backend.max_iter)
             if not solved:
-                res = backend.solve(H, g, None, None, C, lo, hi, validate=False)
+                res, x_new, Z_new, slack = self._level_through_backend(backend, M, r, x_hat, Z, first, Ch, lh, uh,
+                                                                       G, h, locks_G, locks_h, lock)
                 if not res.ok:
                     # Keep what the levels above achieved; this level adds no locks.
                     statuses.append(res.status)
                     slacks.append(0.0)
                     continue
-                # x̂ ← x̂ + Z z; the rank part of MZ is locked, Z keeps the directions it leaves free.
-                x_new, Z_new = advance(x_hat, Z, res.x, MZ, self.rank_tol, lock)
-                slack = np.maximum(res.x[nz:], 0.0)
             statuses.append(SolveStatus.OPTIMAL)
             x_hat, Z = x_new, Z_new
             nz = Z.shape[1]
@@ -558,6 +571,41 @@ class TaskStack:
             else:
                 slacks.append(0.0)
         return x_hat, statuses, slacks, free
+
+    def _level_through_backend(self, backend, M, r, x_hat, Z, first, Ch, lh, uh, G, h, locks_G, locks_h, lock):
+        """One strict level through ``backend.solve``: the same QPs, in the same order, as
+        :func:`~taskstack._kernels.compiled_level` (see there), for any back-end.
+
+        Returns:
+            ``(result, x_hat, Z, slack)``: the back-end's last result and, if it is optimal, the
+            updated x̂, Z and the level's slacks.
+        """
+        eps, nz, ms = self.epsilon, Z.shape[1], G.shape[0]
+        if not ms and not locks_h.size:
+            solved, x_new, Z_new, H, g, C, lo, hi, MZ = equality_level(M, r, x_hat, Z, eps, first, Ch, lh, uh,
+                                                                       self.rank_tol, lock)
+            if solved:
+                return _SOLVED, x_new, Z_new, _EMPTY
+            res = backend.solve(H, g, None, None, C, lo, hi, validate=False)
+        else:
+            res = None
+            if ms and not M.shape[0]:
+                # No task rows: the level's rows as hard rows first (slack exactly 0 if they can hold).
+                MZ, H, g, C, lo, hi, feasible = inequality_level_qp(M, r, x_hat, Z, eps, first, Ch, lh, uh, G, h,
+                                                                    locks_G, locks_h, False)
+                if feasible:
+                    res = backend.solve(H, g, None, None, C, lo, hi, validate=False)
+                    if res.ok:
+                        x_new, Z_new = advance(x_hat, Z, res.x, MZ, self.rank_tol, lock)
+                        return res, x_new, Z_new, np.zeros(ms)
+            MZ, H, g, C, lo, hi, _ = inequality_level_qp(M, r, x_hat, Z, eps, first, Ch, lh, uh, G, h, locks_G,
+                                                         locks_h, True)
+            res = backend.solve(H, g, None, None, C, lo, hi, validate=False)
+        if not res.ok:
+            return res, x_hat, Z, _EMPTY
+        # x̂ ← x̂ + Z z; the rank part of MZ is locked, Z keeps the directions it leaves free.
+        x_new, Z_new = advance(x_hat, Z, res.x, MZ, self.rank_tol, lock)
+        return res, x_new, Z_new, np.maximum(res.x[nz:], 0.0)
 
     def _eye(self, n: int) -> np.ndarray:
         eye = self._eyes.get(n)

@@ -614,6 +614,27 @@ def test_slack_is_zero_when_the_higher_level_respects_the_lower_inequality(panda
     assert out.levels[1].slack == pytest.approx(0.0, abs=1e-9)
 
 
+@pytest.mark.parametrize("solver", NATIVE_SOLVERS)
+def test_inequality_level_that_can_hold_has_zero_slack_and_the_least_norm_solution(solver):
+    """DESIGN.md 3, lexicographically: a level of inequality rows alone first asks whether they can hold.
+
+    Level 1: q̈_0 + q̈_1 ≥ 2 and q̈_1 ≤ 0.5 (no task). They can hold, so the slack is exactly 0 and
+    the locks are the rows themselves, not rows loosened by an ε-sized slack (a slack QP settles at
+    s = λ ≈ ε, and level 2 could then cross the rows by that much). Level 2 wants x = (0, 0, 4): it gets
+    q̈_2 = 4 and, for q̈_0, q̈_1, the point of the locked set nearest to (0, 0), where both rows bind.
+    """
+    nv = 3
+    ge = FixedRows([[1.0, 1.0, 0.0]], [2.0], [np.inf], name="ge")
+    le = FixedRows([[0.0, 1.0, 0.0]], [-np.inf], [0.5], name="le")
+    want = FixedTask(np.eye(nv), np.array([0.0, 0.0, 4.0]), name="want")
+    out = ts.TaskStack(FakeRobot(nv), [[ge, le], want], solver=solver).solve(NO_KINEMATICS)
+    assert out.ok
+    assert out.levels[0].slack == 0.0
+    tol = 1e-12 if solver in ("dual_active_set", "quadprog", "daqp") else 1e-8  # proxqp stops at eps_abs
+    np.testing.assert_allclose(out.qdd[:2], [1.5, 0.5], atol=tol)
+    assert out.qdd[2] == pytest.approx(4.0, rel=1e-5)
+
+
 def test_contradictory_rows_of_one_level_share_the_least_squares_slack_and_are_locked():
     """DESIGN.md 3: a level's inequalities carry the slack ½‖s_k‖², and the lock ``C_j x ≤ c_j + s_j*`` keeps it.
 
