@@ -153,7 +153,6 @@ def sample_scene(scenario: Scenario, setup: RobotSetup, start: np.ndarray, rng: 
         start: Hand position at ``q0`` (m, world).
         rng: The env's generator (``env.np_random``).
     """
-    low, high = np.asarray(setup.low), np.asarray(setup.high)
     lateral, width, up = np.asarray(setup.lateral), np.asarray(setup.width), np.array([0.0, 0.0, 1.0])
     if not scenario.avoid:
         # Goals at least 10 cm from the start.

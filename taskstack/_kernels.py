@@ -904,14 +904,13 @@ def one_sided_rows(C, lower, upper, big):
     then ``−C x ≤ −lower`` for every finite lower side (a side with ``|bound| ≥ big`` or ±inf is absent).
 
     Returns:
-        ``(G, h, has_nan)``: ``has_nan`` flags a NaN bound (such a row would otherwise vanish silently).
+        ``(G, h, finite)``: ``finite`` is False if C has a non-finite entry or a bound is NaN (such a
+        row would otherwise vanish silently).
     """
     m, n = C.shape
-    has_nan = False
+    finite = inequality_rows_finite(C, lower, upper)
     count = 0
     for i in range(m):
-        if math.isnan(lower[i]) or math.isnan(upper[i]):
-            has_nan = True
         if upper[i] < big:
             count += 1
         if lower[i] > -big:
@@ -931,4 +930,39 @@ def one_sided_rows(C, lower, upper, big):
                 G[k, j] = -C[i, j]
             h[k] = -lower[i]
             k += 1
-    return G, h, has_nan
+    return G, h, finite
+
+
+@njit(cache=True, nogil=True)
+def inequality_rows_finite(C, lower, upper):
+    """True if every entry of C is finite and no bound is NaN (bounds may be ±inf)."""
+    m, n = C.shape
+    for i in range(m):
+        if math.isnan(lower[i]) or math.isnan(upper[i]):
+            return False
+        for j in range(n):
+            if not math.isfinite(C[i, j]):
+                return False
+    return True
+
+
+@njit(cache=True, nogil=True)
+def level_rows_finite(B, r, starts, stops):
+    """Per level k: every entry of ``B[starts[k]:stops[k]]`` and ``r[starts[k]:stops[k]]`` is finite."""
+    K = starts.shape[0]
+    out = np.ones(K, dtype=np.bool_)
+    n = B.shape[1]
+    for k in range(K):
+        for i in range(starts[k], stops[k]):
+            if not math.isfinite(r[i]):
+                out[k] = False
+                break
+            bad = False
+            for j in range(n):
+                if not math.isfinite(B[i, j]):
+                    bad = True
+                    break
+            if bad:
+                out[k] = False
+                break
+    return out

@@ -65,8 +65,8 @@ from typing import Iterable, NamedTuple, Sequence
 
 import numpy as np
 
-from ._kernels import (advance, compiled_level, equality_level, inequality_level_qp, level_squared_residuals,
-                       one_sided_rows)
+from ._kernels import (advance, compiled_level, equality_level, inequality_level_qp, inequality_rows_finite,
+                       level_rows_finite, level_squared_residuals, one_sided_rows)
 from ._validation import as_scalar
 from .constraints import LinearInequality
 from .exceptions import InvalidParameterError
@@ -78,7 +78,6 @@ from .tasks.base import LeastSquaresTerm, Task, is_identity_weight
 MODES = ("strict", "soft")
 _EMPTY = np.zeros(0)
 _SOLVED = QPResult(_EMPTY, SolveStatus.OPTIMAL)  # a level its unconstrained minimizer settled
-_reduce = np.add.reduce
 
 
 @dataclass
@@ -348,14 +347,14 @@ class TaskStack:
             self._fill_rows(terms_by_level)
         B, r_all = self._B, self._r
         level_ineqs = []
-        nan_bounds = [False] * len(self.levels)
+        ineqs_finite = [True] * len(self.levels)
         for k, lvl in enumerate(self.levels):
             Gs, hs = [], []
             for term in lvl.inequalities:
                 rowset = computed(term)
                 ineqs[term.name] = rowset
-                G, h, has_nan = one_sided_rows(rowset.C, rowset.lower, rowset.upper, INF)
-                nan_bounds[k] |= has_nan  # a NaN bound would otherwise drop its row silently
+                G, h, ok = one_sided_rows(rowset.C, rowset.lower, rowset.upper, INF)
+                ineqs_finite[k] &= ok  # checked before the split: a NaN bound would drop its row silently
                 Gs.append(G)
                 hs.append(h)
             if len(Gs) == 1:
@@ -389,7 +388,8 @@ class TaskStack:
             reports = [LevelReport(lvl.name, nan_status, math.nan, 0.0, math.nan, 0) for lvl in self.levels]
             return StackOutput(np.zeros(self.nv), nan_status, reports, terms, ineqs, mode)
         # A level with a non-finite row is left out (reported NON_FINITE_INPUT); the others are solved.
-        finite = self._levels_finite(level_ineqs, nan_bounds)
+        finite = [rows_ok and ineq_ok for rows_ok, ineq_ok in
+                  zip(level_rows_finite(B, r_all, self._level_starts, self._level_stops).tolist(), ineqs_finite)]
         if mode == "soft":
             x, statuses, slacks = self._solve_soft(level_ineqs, Ch, lh, uh, finite)
             free = [self.nv] * len(self.levels)
@@ -418,25 +418,7 @@ class TaskStack:
     @staticmethod
     def _hard_rows_finite(Ch, lh, uh) -> bool:
         """Finite hard rows (bounds may be ±inf, never NaN)."""
-        if Ch is None:
-            return True
-        if math.isnan(_reduce(lh)) or math.isnan(_reduce(uh)):
-            return False
-        return math.isfinite(_reduce(Ch, axis=None))
-
-    def _levels_finite(self, level_ineqs, nan_bounds) -> list[bool]:
-        """Per level: every task row, right-hand side and inequality row finite (one reduction each)."""
-        B, r = self._B, self._r
-        if math.isfinite(_reduce(B, axis=None) + _reduce(r)) and not any(nan_bounds) and all(
-                li is None or math.isfinite(_reduce(li[0], axis=None) + _reduce(li[1])) for li in level_ineqs):
-            return [True] * len(self.levels)
-        out = []
-        for sl, li, nan_b in zip(self._slices, level_ineqs, nan_bounds):
-            ok = not nan_b and math.isfinite(_reduce(B[sl], axis=None) + _reduce(r[sl]))
-            if ok and li is not None:
-                ok = math.isfinite(_reduce(li[0], axis=None) + _reduce(li[1]))
-            out.append(ok)
-        return out
+        return Ch is None or inequality_rows_finite(Ch, lh, uh)
 
     # ------------------------------------------------------------------ soft
     def _solve_soft(self, level_ineqs, Ch, lh, uh, finite):
