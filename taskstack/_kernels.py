@@ -557,6 +557,10 @@ def inequality_level_qp(M, r, x_hat, Z, eps, first, C, lower, upper, G, h, LG, L
     return MZ, H, g, rows, lo, hi, feasible
 
 
+#: Relative size of a Farkas gap ``h_q − Σ r_a h_a`` (against the sum of its terms' magnitudes) below
+#: which it is rounding, not a certificate of infeasibility.
+_CERTIFICATE_TOL = 1e-9
+
 # Status codes of dual_active_set_qp.
 QP_OPTIMAL = 0
 QP_INFEASIBLE = 1
@@ -626,7 +630,12 @@ def dual_active_set_qp(H, g, C, lower, upper, big, max_iter):
     ``tol_k = 1e-12 · max(1, |h_k|)``, so satisfied rows may be off by that
     much (m/s² or rad/s² scale: 1e-12). A row that is linearly dependent on
     the active ones and cannot be satisfied by dropping any of them
-    certifies infeasibility.
+    certifies infeasibility (Farkas: ``G_q = Σ r_a G_a`` with ``r ≤ 0`` and
+    ``h_q > Σ r_a h_a``) — unless that gap is below ``1e-9`` of the sum of
+    its terms' magnitudes: at a degenerate vertex (more rows through the
+    point than dimensions, as the widened locks of a strict level make) it is
+    the rounding of rows that hold exactly, and the row is set aside (and
+    checked again at the end).
 
     Args:
         H: Positive definite (n, n).
@@ -700,6 +709,7 @@ def dual_active_set_qp(H, g, C, lower, upper, big, max_iter):
     lam = np.zeros(p)
     active = np.zeros(n, dtype=np.int64)  # at most n linearly independent active rows
     is_active = np.zeros(p, dtype=np.bool_)
+    ignored = np.zeros(p, dtype=np.bool_)  # dependent rows "violated" only by rounding (see below)
     na = 0
     r = np.zeros(n)
     z = np.zeros(n)
@@ -711,7 +721,7 @@ def dual_active_set_qp(H, g, C, lower, upper, big, max_iter):
         worst = 0.0
         q = -1
         for k in range(p):
-            if is_active[k]:
+            if is_active[k] or ignored[k]:
                 continue
             s = h[k]
             for j in range(n):
@@ -765,7 +775,19 @@ def dual_active_set_qp(H, g, C, lower, upper, big, max_iter):
             if zz <= 1e-14:
                 # Row q depends on the active rows: only the dual can move.
                 if block < 0:
-                    return QP_INFEASIBLE, np.zeros(n), iterations
+                    # Farkas: G_q = Σ r_a G_a with r ≤ 0, and the active rows hold, so row q can hold
+                    # only if h_q ≤ Σ r_a h_a. If that gap is rounding of its own terms (a degenerate
+                    # vertex: more rows through the point than dimensions), row q is consistent.
+                    gap = h[q]
+                    scale = abs(h[q])
+                    for a in range(na):
+                        term = r[a] * h[active[a]]
+                        gap -= term
+                        scale += abs(term)
+                    if gap > _CERTIFICATE_TOL * scale:
+                        return QP_INFEASIBLE, np.zeros(n), iterations
+                    ignored[q] = True
+                    break
                 t = t2
             else:
                 viol = h[q]
@@ -824,6 +846,18 @@ def dual_active_set_qp(H, g, C, lower, upper, big, max_iter):
                 _backward(L, z, tmp)
                 for j in range(n):
                     x[j] += tmp[j]
+    for k in range(p):
+        if ignored[k]:
+            # A set-aside row must hold in x, to rounding of its own terms; else this is not a solution
+            # (the u-space gap can hide a real miss when H is ill-conditioned): let the fallback decide.
+            s = 0.0
+            mag = abs(bnd[k])
+            for j in range(n):
+                term = sgn[k] * C[src[k], j] * x[j]
+                s += term
+                mag += abs(term)
+            if bnd[k] - s > _CERTIFICATE_TOL * mag:
+                return QP_MAX_ITERATIONS, np.zeros(n), iterations
     return QP_OPTIMAL, x, iterations
 
 

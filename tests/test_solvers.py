@@ -8,6 +8,7 @@ for problems with two-sided inequalities (exact for small strictly convex QPs).
 from __future__ import annotations
 
 import itertools
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
@@ -223,6 +224,25 @@ def test_dual_active_set_handles_duplicated_active_rows():
     result = own_dual_active_set().solve(H, g, C=C, l=np.full(3, -np.inf), u=np.array([1.0, 1.0, 2.0]))
     assert result.status is ts.SolveStatus.OPTIMAL
     np.testing.assert_allclose(result.x, [1.0, 0.0, 0.0], atol=1e-12)  # projection onto x0 + x1 ≤ 1
+
+
+def test_dual_active_set_solves_a_degenerate_strict_level_without_a_false_infeasibility():
+    """A QP recorded from the ``panda_collision`` benchmark scene (level 2: pose rows on 7 joints, 20
+    inequality locks widened to pass through z = 0, joint bounds): 10 rows hold at the optimum in 7
+    dimensions. Rounding makes rows that depend on the active ones look violated by ~1e-11; that is no
+    infeasibility certificate. The solver alone (no fallback) returns an optimum that satisfies every row
+    and is at least as good as daqp's."""
+    data = np.load(Path(__file__).parent / "data" / "degenerate_level_qp.npz")
+    H, g, C, lo, hi = (data[k] for k in ("H", "g", "C", "lower", "upper"))
+    result = own_dual_active_set().solve(H, g, C=C, l=lo, u=hi)
+    assert result.status is ts.SolveStatus.OPTIMAL, result.message
+    x = result.x
+    assert np.all(C @ x >= lo - 1e-9) and np.all(C @ x <= hi + 1e-9)
+    reference = ts.make_backend("daqp").solve(H, g, C=C, l=lo, u=hi)
+    assert reference.ok
+    f = lambda y: 0.5 * y @ H @ y + g @ y  # noqa: E731
+    assert f(x) <= f(reference.x) + 1e-9 * max(1.0, abs(f(reference.x)))
+    assert np.count_nonzero(np.isclose(C @ x, hi, atol=1e-9) | np.isclose(C @ x, lo, atol=1e-9)) > H.shape[0]
 
 
 def test_dual_active_set_certifies_infeasibility_itself():
