@@ -1000,3 +1000,64 @@ def level_rows_finite(B, r, starts, stops):
                 out[k] = False
                 break
     return out
+
+
+@njit(cache=True, nogil=True)
+def compiled_hierarchy(B, r, starts, stops, G_all, h_all, g_sizes, finite, k_from, x_hat, Z, LG, Lh,
+                       C, lower, upper, eps, rank_tol, big, max_iter):
+    """Levels ``k_from, k_from+1, …`` of the strict hierarchy, each by :func:`compiled_level`, until one fails.
+
+    Level k's weighted task rows are ``B[starts[k]:stops[k]]``, ``r[…]``; its one-sided inequality rows
+    the next ``g_sizes[k]`` rows of ``G_all``, ``h_all`` (levels in order). A level with ``finite[k]`` False is skipped (the levels
+    above keep what they achieved); a level left with no free direction gets what the levels above left
+    it, its slack being its rows' violation. After a level with inequality rows, they join the locks
+    ``LG x ≤ Lh`` with the level's slack.
+
+    Returns:
+        ``(k_stop, x_hat, Z, LG, Lh, code, slack, free)``: ``k_stop`` is the first level not solved
+        (``len(starts)`` if all were), with x̂, Z and the locks as the levels before it left them;
+        per level, ``code`` (0 solved, 1 skipped as non-finite), the largest slack and the free
+        dimension it started from (only levels before ``k_stop`` are filled in).
+    """
+    K = starts.shape[0]
+    code = np.zeros(K, dtype=np.int64)
+    slack_max = np.zeros(K)
+    free = np.zeros(K, dtype=np.int64)
+    last = K - 1
+    g_starts = np.zeros(K, dtype=np.int64)
+    for k in range(1, K):
+        g_starts[k] = g_starts[k - 1] + g_sizes[k - 1]
+    for k in range(k_from, K):
+        nz = Z.shape[1]
+        free[k] = nz
+        if not finite[k]:
+            code[k] = 1
+            continue
+        G = G_all[g_starts[k]:g_starts[k] + g_sizes[k]]
+        h = h_all[g_starts[k]:g_starts[k] + g_sizes[k]]
+        ms = G.shape[0]
+        if nz == 0:
+            viol = np.zeros(ms)
+            for i in range(ms):
+                s = -h[i]
+                for j in range(x_hat.shape[0]):
+                    s += G[i, j] * x_hat[j]
+                viol[i] = max(s, 0.0)
+                slack_max[k] = max(slack_max[k], viol[i])
+            if ms:
+                LG = np.concatenate((LG, G))
+                Lh = np.concatenate((Lh, h + viol))
+            continue
+        M = B[starts[k]:stops[k]]
+        rk = r[starts[k]:stops[k]]
+        solved, x_new, Z_new, slack = compiled_level(M, rk, x_hat, Z, eps, k == 0, C, lower, upper, G, h, LG, Lh,
+                                                     rank_tol, k < last, big, max_iter)
+        if not solved:
+            return k, x_hat, Z, LG, Lh, code, slack_max, free
+        x_hat, Z = x_new, Z_new
+        if ms:
+            for i in range(ms):
+                slack_max[k] = max(slack_max[k], slack[i])
+            LG = np.concatenate((LG, G))
+            Lh = np.concatenate((Lh, h + slack))
+    return K, x_hat, Z, LG, Lh, code, slack_max, free

@@ -48,9 +48,11 @@ small but not zero). Only if the hard QP is infeasible does the slack QP
 decide. A level with equality tasks trades its cost against its slack in one
 QP, as written above.
 
-Each level is one compiled call with the default back-end
-(:func:`taskstack._kernels.compiled_level`); other back-ends get the same
-QPs through ``backend.solve``.
+With the default back-end the whole hierarchy is one compiled call
+(:func:`taskstack._kernels.compiled_hierarchy`, one
+:func:`~taskstack._kernels.compiled_level` per level); a level its solver
+cannot settle goes through ``backend.solve`` and its fallback, and the call
+resumes below it. Other back-ends get the same QPs through ``backend.solve``.
 
 Robustness: a level whose rows are not finite is skipped and reported
 ``NON_FINITE_INPUT`` (the levels above keep their solution); non-finite hard
@@ -65,7 +67,7 @@ from typing import Iterable, NamedTuple, Sequence
 
 import numpy as np
 
-from ._kernels import (advance, compiled_level, equality_level, inequality_level_qp, inequality_rows_finite,
+from ._kernels import (advance, compiled_hierarchy, equality_level, inequality_level_qp, inequality_rows_finite,
                        level_rows_finite, level_squared_residuals, one_sided_rows)
 from ._validation import as_scalar
 from .constraints import LinearInequality
@@ -236,6 +238,7 @@ class TaskStack:
         self._settings = settings
         # One persistent back-end per strict level (warm starts stay meaningful), one for soft.
         self._backends: dict[object, QPBackend] = {}
+        self._strict_backends: tuple[list[QPBackend], bool] | None = None
         self._eyes: dict[int, np.ndarray] = {}
         self._no_rows = np.zeros((0, self.nv))  # an empty row block, for the compiled kernels
         self._B: np.ndarray | None = None  # weighted task rows of every level, laid out by _plan
@@ -257,6 +260,7 @@ class TaskStack:
         """Forget the back-ends' warm starts, so that the next solves do not depend on earlier ones
         (reproducible episodes)."""
         self._backends.clear()
+        self._strict_backends = None
 
     @property
     def tasks(self) -> list[Task]:
@@ -498,61 +502,89 @@ class TaskStack:
     # ---------------------------------------------------------------- strict
     def _solve_strict(self, level_ineqs, Ch, lh, uh, finite):
         nv = self.nv
-        eps = self.epsilon
+        K = len(self.levels)
         x_hat = np.zeros(nv)
         Z = self._eye(nv)  # orthonormal basis of the still-free directions
-        nz = nv
         if Ch is None:  # the kernels take arrays: no hard rows is zero rows
             Ch, lh, uh = self._no_rows, _EMPTY, _EMPTY
         # Inequality locks of the levels above, in x space: locks_G x ≤ locks_h.
         locks_G, locks_h = self._no_rows, _EMPTY
-        statuses, slacks, free = [], [], []
-        last = len(level_ineqs) - 1
-        for k, (sl, li) in enumerate(zip(self._slices, level_ineqs)):
-            M, r = self._B[sl], self._r[sl]
-            G, h = li if li is not None else (None, None)
-            free.append(nz)
-            ms = 0 if G is None else G.shape[0]
-            if not finite[k]:
-                # Non-finite rows: this level is skipped, the levels above keep what they achieved.
-                statuses.append(SolveStatus.NON_FINITE_INPUT)
-                slacks.append(0.0)
-                continue
-            if nz == 0:
-                # Nothing left to move: the level gets what the levels above left it.
-                statuses.append(SolveStatus.OPTIMAL)
-                viol = np.maximum(G.dot(x_hat) - h, 0.0) if ms else None
-                slacks.append(float(viol.max()) if ms else 0.0)
-                if ms:
-                    locks_G, locks_h = np.vstack((locks_G, G)), np.concatenate((locks_h, h + viol))
-                continue
-            first = k == 0  # x̂ = 0, Z = I: no hard-row widening (see rows_in_free_space)
-            lock = k < last
-            backend = self._backend(k)
-            G = self._no_rows if G is None else G
-            h = _EMPTY if h is None else h
-            solved = False
-            if isinstance(backend, DualActiveSetBackend):
-                # Set-up, solve and update of the level in one compiled call.
-                solved, x_new, Z_new, slack = compiled_level(M, r, x_hat, Z, eps, first, Ch, lh, uh, G, h, locks_G,
-                                                             locks_h, self.rank_tol, lock, INF, backend.max_iter)
-            if not solved:
-                res, x_new, Z_new, slack = self._level_through_backend(backend, M, r, x_hat, Z, first, Ch, lh, uh,
-                                                                       G, h, locks_G, locks_h, lock)
-                if not res.ok:
-                    # Keep what the levels above achieved; this level adds no locks.
-                    statuses.append(res.status)
-                    slacks.append(0.0)
-                    continue
-            statuses.append(SolveStatus.OPTIMAL)
-            x_hat, Z = x_new, Z_new
-            nz = Z.shape[1]
-            if ms:
-                slacks.append(float(slack.max()))
-                locks_G, locks_h = np.vstack((locks_G, G)), np.concatenate((locks_h, h + slack))
+        statuses: list = [None] * K
+        slacks = [0.0] * K
+        free = [0] * K
+        backends, compiled = self._level_backends()
+        if compiled:
+            # Every level's one-sided rows in one block, level after level.
+            sizes = [0 if li is None else li[0].shape[0] for li in level_ineqs]
+            blocks = [li for li in level_ineqs if li is not None and li[0].shape[0]]
+            if not blocks:
+                G_all, h_all = self._no_rows, _EMPTY
+            elif len(blocks) == 1:
+                G_all, h_all = blocks[0]
             else:
-                slacks.append(0.0)
+                G_all, h_all = np.vstack([b[0] for b in blocks]), np.concatenate([b[1] for b in blocks])
+            g_sizes, finite_arr = np.array(sizes), np.array(finite)
+            max_iter = backends[0].max_iter
+        k = 0
+        while k < K:
+            if compiled:
+                # Levels k, k+1, … in one compiled call, until one its solver cannot settle.
+                k_stop, x_hat, Z, locks_G, locks_h, code, slack_max, free_arr = compiled_hierarchy(
+                    self._B, self._r, self._level_starts, self._level_stops, G_all, h_all, g_sizes, finite_arr, k,
+                    x_hat, Z, locks_G, locks_h, Ch, lh, uh, self.epsilon, self.rank_tol, INF, max_iter)
+                for j in range(k, k_stop):
+                    statuses[j] = SolveStatus.NON_FINITE_INPUT if code[j] else SolveStatus.OPTIMAL
+                    slacks[j] = float(slack_max[j])
+                    free[j] = int(free_arr[j])
+                k = k_stop
+                if k == K:
+                    break
+            # Level k through its back-end (and, for the compiled one, its fallback).
+            x_hat, Z, locks_G, locks_h = self._strict_level(k, level_ineqs[k], finite[k], backends[k], x_hat, Z,
+                                                            locks_G, locks_h, Ch, lh, uh, statuses, slacks, free)
+            k += 1
         return x_hat, statuses, slacks, free
+
+    def _level_backends(self) -> tuple[list[QPBackend], bool]:
+        """The strict levels' back-ends, and whether all are the compiled dual active set (cached until
+        :meth:`reset_solvers`)."""
+        cached = self._strict_backends
+        if cached is None:
+            backends = [self._backend(k) for k in range(len(self.levels))]
+            cached = self._strict_backends = (backends, all(isinstance(b, DualActiveSetBackend) for b in backends))
+        return cached
+
+    def _strict_level(self, k, li, finite, backend, x_hat, Z, locks_G, locks_h, Ch, lh, uh, statuses, slacks, free):
+        """Level k of the strict hierarchy in Python (any back-end); fills ``statuses``, ``slacks``, ``free``
+        at k and returns the new ``(x_hat, Z, locks_G, locks_h)``."""
+        sl = self._slices[k]
+        M, r = self._B[sl], self._r[sl]
+        G, h = li if li is not None else (self._no_rows, _EMPTY)
+        nz, ms = Z.shape[1], G.shape[0]
+        free[k] = nz
+        statuses[k], slacks[k] = SolveStatus.OPTIMAL, 0.0
+        if not finite:
+            # Non-finite rows: this level is skipped, the levels above keep what they achieved.
+            statuses[k] = SolveStatus.NON_FINITE_INPUT
+            return x_hat, Z, locks_G, locks_h
+        if nz == 0:
+            # Nothing left to move: the level gets what the levels above left it.
+            if ms:
+                viol = np.maximum(G.dot(x_hat) - h, 0.0)
+                slacks[k] = float(viol.max())
+                locks_G, locks_h = np.vstack((locks_G, G)), np.concatenate((locks_h, h + viol))
+            return x_hat, Z, locks_G, locks_h
+        lock = k < len(self.levels) - 1
+        res, x_new, Z_new, slack = self._level_through_backend(backend, M, r, x_hat, Z, k == 0, Ch, lh, uh, G, h,
+                                                               locks_G, locks_h, lock)
+        if not res.ok:
+            # Keep what the levels above achieved; this level adds no locks.
+            statuses[k] = res.status
+            return x_hat, Z, locks_G, locks_h
+        if ms:
+            slacks[k] = float(slack.max())
+            locks_G, locks_h = np.vstack((locks_G, G)), np.concatenate((locks_h, h + slack))
+        return x_new, Z_new, locks_G, locks_h
 
     def _level_through_backend(self, backend, M, r, x_hat, Z, first, Ch, lh, uh, G, h, locks_G, locks_h, lock):
         """One strict level through ``backend.solve``: the same QPs, in the same order, as
