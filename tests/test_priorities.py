@@ -522,10 +522,13 @@ def test_top_level_half_space_holds_while_a_lower_target_lies_beyond_it(panda):
     assert final[2] == pytest.approx(z0 + d_s, abs=5e-3)
 
 
-def test_compiled_level_path_and_an_external_solver_give_the_same_hierarchy(panda):
-    """The default back-end sets up, solves and updates a strict level in one compiled call; daqp gets the
-    same QPs through ``backend.solve``. Along a closed-loop run with an active half-space on level 1 and
-    joint bounds hard (so every level's QP has active rows), both give the same q̈ and level reports."""
+@pytest.mark.parametrize("other", ["daqp", "starved"])
+def test_compiled_level_path_and_an_external_solver_give_the_same_hierarchy(panda, other):
+    """The default back-end solves the whole hierarchy in one compiled call; daqp gets the same QPs through
+    ``backend.solve``; a compiled solver starved of iterations (``max_iter=0``) fails on every QP with
+    active rows, so those levels go through its daqp fallback and the compiled call resumes below them.
+    Along a closed-loop run with an active half-space on level 1 and joint bounds hard (every level's QP
+    has active rows), all give the same q̈ and level reports."""
     q0 = START["panda"]
     tcp = frame_position(panda, q0, "panda_hand_tcp")
     z0 = tcp[2] - 0.1
@@ -537,7 +540,8 @@ def test_compiled_level_path_and_an_external_solver_give_the_same_hierarchy(pand
         posture = ts.PostureTask(panda, q0, kp=1.0, name="posture")
         return ts.TaskStack(panda, [[plane], reach, posture], hard=[ts.JointBounds(panda, dt=0.01)], solver=solver)
 
-    compiled, external = build(ts.DEFAULT_SOLVER), build("daqp")
+    compiled = build(ts.DEFAULT_SOLVER)
+    external = build("daqp" if other == "daqp" else ts.make_backend("dual_active_set", max_iter=0))
     q, v = q0.copy(), np.zeros(panda.nv)
     active_steps = 0
     for _ in range(150):
