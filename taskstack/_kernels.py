@@ -1,4 +1,4 @@
-"""Compiled kernels for the per-level linear algebra of the task stack (numba, cached on disk).
+"""Compiled kernels for the per-step linear algebra of the task stack (numba, cached on disk).
 
 A control step solves a handful of tiny dense problems (n ≤ nv, a few dozen
 rows). From Python each numpy call costs about a microsecond whatever its
@@ -17,8 +17,13 @@ them per level; these kernels do one level's work in one call instead.
 * :func:`equality_level` — all of the above for a level without inequality
   rows, in one call; :func:`advance` applies a QP's solution;
   :func:`inequality_level_qp` builds a level's QP with slacks and locks;
-  :func:`compiled_level` sets up, solves and applies a level in one call;
-* :func:`dual_active_set_qp` — the default QP back-end (Goldfarb–Idnani);
+  :func:`compiled_level` sets up, solves and applies a level in one call, and
+  :func:`compiled_hierarchy` runs the levels one after the other;
+* :func:`dual_active_set_qp` — the default QP back-end (Goldfarb–Idnani), and
+  :func:`equilibrate_rows`, the row scaling the other back-ends get;
+* :func:`one_sided_rows`, :func:`inequality_rows_finite`,
+  :func:`level_rows_finite`, :func:`level_squared_residuals` — the stack's
+  bookkeeping of rows, their finiteness and each level's residual;
 * :func:`task_point_kinematics`, :func:`task_point_terms`,
   :func:`joint_acceleration_bounds` — the per-step terms of the common tasks.
 
