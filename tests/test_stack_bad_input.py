@@ -14,7 +14,7 @@ import pytest
 import taskstack as ts
 from _support import FixedRows, FixedTask
 
-SOLVERS = ["proxqp", "quadprog", "daqp"]
+SOLVERS = ["dual_active_set", "proxqp", "quadprog", "daqp"]
 MODES = ["strict", "soft"]
 
 
@@ -94,7 +94,7 @@ def test_contradictory_hard_constraints_never_report_optimal_and_give_finite_qdd
 
 
 @pytest.mark.parametrize("mode", MODES)
-@pytest.mark.parametrize("solver", ["proxqp", "quadprog", "daqp"])
+@pytest.mark.parametrize("solver", ["dual_active_set", "proxqp", "quadprog", "daqp"])
 def test_contradictory_hard_constraints_are_reported_infeasible(solver, mode):
     """DESIGN.md 3: the status says *why* — q̈_0 ≥ 1 with q̈_0 ≤ −1 is INFEASIBLE (not max-iterations)."""
     out = ts.TaskStack(ROBOT, [reach()], hard=contradictory_hard_rows(), mode=mode, solver=solver).solve(NO_KINEMATICS)
@@ -126,6 +126,19 @@ def test_nan_in_a_level_inequality_bound_reports_non_finite_input(mode):
     """DESIGN.md 3: a NaN bound of a level's inequality term must be reported, not silently ignored."""
     rows = FixedRows([[1.0, 0.0, 0.0]], [np.nan], [np.inf], name="nan_row")
     out = ts.TaskStack(ROBOT, [[rows], reach()], mode=mode).solve(NO_KINEMATICS)
+    assert out.status is ts.SolveStatus.NON_FINITE_INPUT
+    assert np.all(np.isfinite(out.qdd))
+
+
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("where", ["level", "hard"])
+@pytest.mark.parametrize("bad", [np.nan, np.inf], ids=["nan", "inf"])
+def test_non_finite_inequality_row_reports_non_finite_input(mode, where, bad):
+    """DESIGN.md 3: a NaN or inf *coefficient* of an inequality row (not only a bound) is reported as
+    NON_FINITE_INPUT, on a level and as a hard row; q̈ stays finite."""
+    rows = FixedRows([[1.0, bad, 0.0]], [-1.0], [1.0], name="bad_row")
+    levels, hard = ([[rows], reach()], []) if where == "level" else ([reach()], [rows])
+    out = ts.TaskStack(ROBOT, levels, hard=hard, mode=mode).solve(NO_KINEMATICS)
     assert out.status is ts.SolveStatus.NON_FINITE_INPUT
     assert np.all(np.isfinite(out.qdd))
 
