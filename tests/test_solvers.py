@@ -266,6 +266,19 @@ def test_dual_active_set_hands_equality_rows_to_its_fallback():
     assert alone.status is ts.SolveStatus.ERROR and "equality rows" in alone.message
 
 
+@pytest.mark.parametrize("bad", [-1, 2.5, True, "10"])
+def test_dual_active_set_rejects_a_bad_iteration_cap_naming_it(bad):
+    """``max_iter`` must be an integer ≥ 0; the message names the bad value."""
+    with pytest.raises(ts.InvalidParameterError, match=f"max_iter must be an integer >= 0, got {bad!r}"):
+        ts.make_backend("dual_active_set", max_iter=bad)
+
+
+def test_dual_active_set_rejects_an_unknown_fallback_listing_the_choices():
+    """An unknown fallback name raises UnknownSolverError, which lists the installed solvers."""
+    with pytest.raises(ts.UnknownSolverError, match="daqp"):
+        ts.make_backend("dual_active_set", fallback="no_such_solver")
+
+
 def test_dual_active_set_reports_a_non_convex_problem():
     """An indefinite H (no fallback) is an ERROR naming the cause, never a NaN solution."""
     H = np.diag([1.0, -1.0])

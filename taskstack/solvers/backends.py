@@ -30,7 +30,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .._kernels import dual_active_set_qp, equilibrate_rows, unconstrained_minimizer
-from ..exceptions import UnknownSolverError
+from ..exceptions import InvalidParameterError, UnknownSolverError
 
 #: Stand-in for an infinite bound (proxqp and daqp take large finite values).
 INF = 1e20
@@ -248,6 +248,10 @@ class DualActiveSetBackend(QPBackend):
         max_iter: Cap on active-set changes; reaching it reports MAX_ITERATIONS.
         fallback: Back-end name (or None) that re-solves a problem this one
             did not solve (default ``"daqp"``); the result's message names it.
+
+    Raises:
+        InvalidParameterError: a negative or non-integer ``max_iter``.
+        UnknownSolverError: an unknown fallback name.
     """
 
     name = "dual_active_set"
@@ -257,6 +261,8 @@ class DualActiveSetBackend(QPBackend):
                 3: "H is not positive definite"}
 
     def __init__(self, max_iter: int = 1000, fallback: str | None = "daqp"):
+        if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 0:
+            raise InvalidParameterError(f"max_iter must be an integer >= 0, got {max_iter!r}")
         self.max_iter = int(max_iter)
         self._fallback = None if fallback is None else make_backend(fallback)
         self._no_rows: dict[int, np.ndarray] = {}
