@@ -137,10 +137,6 @@ class JointBounds(InequalityTerm):
                 raise InvalidParameterError(f"{label} must be finite and > 0 per joint, got {arr}")
         self.v_max = v_lim
         self.a_max = a_lim
-        self._ad2 = (a_lim * self.dt) ** 2
-        self._a_dt = a_lim * self.dt
-        self._two_a = 2.0 * a_lim
-        self._inv_dt = 1.0 / self.dt
         self._q_is_v = model.nq == nv and bool(np.all(self._q_index == np.arange(nv)))
         self._eye = np.eye(nv)
 
