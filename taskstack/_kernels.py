@@ -162,6 +162,49 @@ def rows_in_free_space(C, lower, upper, Z, x_hat, widen):
 
 
 @njit(cache=True, nogil=True)
+def _cholesky(H):
+    """Lower-triangular L with L Lᵀ = H; (False, ·) if H is not positive definite."""
+    n = H.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        s = H[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not s > 0.0:
+            return False, L
+        d = math.sqrt(s)
+        L[j, j] = d
+        for i in range(j + 1, n):
+            s = H[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / d
+    return True, L
+
+
+@njit(cache=True, nogil=True)
+def _forward(L, b, out):
+    """out = L⁻¹ b (L lower triangular)."""
+    n = L.shape[0]
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= L[i, k] * out[k]
+        out[i] = s / L[i, i]
+
+
+@njit(cache=True, nogil=True)
+def _backward(L, b, out):
+    """out = L⁻ᵀ b (L lower triangular)."""
+    n = L.shape[0]
+    for i in range(n - 1, -1, -1):
+        s = b[i]
+        for k in range(i + 1, n):
+            s -= L[k, i] * out[k]
+        out[i] = s / L[i, i]
+
+
+@njit(cache=True, nogil=True)
 def unconstrained_minimizer(H, g, C, lower, upper):
     """Minimizer of ``½ xᵀHx + gᵀx`` if H is positive definite; returns ``(ok, feasible, x)``.
 
@@ -172,32 +215,13 @@ def unconstrained_minimizer(H, g, C, lower, upper):
     optimum too.
     """
     n = H.shape[0]
-    L = np.zeros((n, n))
+    ok, L = _cholesky(H)
+    if not ok:
+        return False, False, np.zeros(n)
+    y = np.zeros(n)
     x = np.zeros(n)
-    for j in range(n):
-        s = H[j, j]
-        for k in range(j):
-            s -= L[j, k] * L[j, k]
-        if not s > 0.0:
-            return False, False, np.zeros(n)
-        d = math.sqrt(s)
-        L[j, j] = d
-        for i in range(j + 1, n):
-            s = H[i, j]
-            for k in range(j):
-                s -= L[i, k] * L[j, k]
-            L[i, j] = s / d
-    # L y = −g, then Lᵀ x = y.
-    for i in range(n):
-        s = -g[i]
-        for k in range(i):
-            s -= L[i, k] * x[k]
-        x[i] = s / L[i, i]
-    for i in range(n - 1, -1, -1):
-        s = x[i]
-        for k in range(i + 1, n):
-            s -= L[k, i] * x[k]
-        x[i] = s / L[i, i]
+    _forward(L, -g, y)  # L y = −g, then Lᵀ x = y
+    _backward(L, y, x)
     total = 0.0
     for i in range(n):
         total += x[i]
@@ -574,46 +598,18 @@ QP_NOT_CONVEX = 3
 
 
 @njit(cache=True, nogil=True)
-def _cholesky(H):
-    """Lower-triangular L with L Lᵀ = H; (False, ·) if H is not positive definite."""
-    n = H.shape[0]
-    L = np.zeros((n, n))
-    for j in range(n):
-        s = H[j, j]
-        for k in range(j):
-            s -= L[j, k] * L[j, k]
-        if not s > 0.0:
-            return False, L
-        d = math.sqrt(s)
-        L[j, j] = d
-        for i in range(j + 1, n):
-            s = H[i, j]
-            for k in range(j):
-                s -= L[i, k] * L[j, k]
-            L[i, j] = s / d
-    return True, L
-
-
-@njit(cache=True, nogil=True)
-def _forward(L, b, out):
-    """out = L⁻¹ b (L lower triangular)."""
-    n = L.shape[0]
-    for i in range(n):
-        s = b[i]
-        for k in range(i):
-            s -= L[i, k] * out[k]
-        out[i] = s / L[i, i]
-
-
-@njit(cache=True, nogil=True)
-def _backward(L, b, out):
-    """out = L⁻ᵀ b (L lower triangular)."""
-    n = L.shape[0]
-    for i in range(n - 1, -1, -1):
-        s = b[i]
-        for k in range(i + 1, n):
-            s -= L[k, i] * out[k]
-        out[i] = s / L[i, i]
+def _active_gram(G, active, na, K):
+    """K[:na, :na] = G_A G_Aᵀ for the active rows ``active[:na]`` of G."""
+    n = G.shape[1]
+    for a in range(na):
+        ga = active[a]
+        for b in range(a, na):
+            gb = active[b]
+            s = 0.0
+            for j in range(n):
+                s += G[ga, j] * G[gb, j]
+            K[a, b] = s
+            K[b, a] = s
 
 
 @njit(cache=True, nogil=True)
@@ -740,18 +736,11 @@ def dual_active_set_qp(H, g, C, lower, upper, big, max_iter):
             if iterations > max_iter:
                 return QP_MAX_ITERATIONS, np.zeros(n), iterations
             # r = (G_A G_Aᵀ)⁻¹ G_A G_qᵀ, z = G_qᵀ − G_Aᵀ r (part of row q orthogonal to the active rows).
+            _active_gram(G, active, na, K)
             for a in range(na):
-                ga = active[a]
-                for b in range(a, na):
-                    gb = active[b]
-                    s = 0.0
-                    for j in range(n):
-                        s += G[ga, j] * G[gb, j]
-                    K[a, b] = s
-                    K[b, a] = s
                 s = 0.0
                 for j in range(n):
-                    s += G[ga, j] * G[q, j]
+                    s += G[active[a], j] * G[q, j]
                 rhs[a] = s
             if na:
                 okK, LK = _cholesky(K[:na, :na].copy())
@@ -823,15 +812,7 @@ def dual_active_set_qp(H, g, C, lower, upper, big, max_iter):
         # Iterative refinement on the active rows: x₀ = −H⁻¹g carries the conditioning of H (ε = 1e-6
         # directions make it ~1e8), so the active rows, exact in u, may miss in x by ~1e-8. Measure
         # their residuals on the original rows and take the least-norm u-step that closes them.
-        for a in range(na):
-            ga = active[a]
-            for b in range(a, na):
-                gb = active[b]
-                s = 0.0
-                for j in range(n):
-                    s += G[ga, j] * G[gb, j]
-                K[a, b] = s
-                K[b, a] = s
+        _active_gram(G, active, na, K)
         okK, LK = _cholesky(K[:na, :na].copy())
         if okK:
             for _refine in range(2):
