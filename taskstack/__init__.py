@@ -1,7 +1,7 @@
 """taskstack: prioritized acceleration-level QP robot control on Pinocchio.
 
 The decision variable of every QP is the joint acceleration ``q̈`` (rad/s²).
-See DESIGN.md for the math; equation numbers like (3.2) refer to
+See docs/design.md for the math; equation numbers like (3.2) refer to
 R.J.M. van der Struijk, *Reach Tasks in QP Robot Control* (TU/e, 2019).
 
 Quick start::
@@ -23,8 +23,8 @@ from .collision import (
     robot_collision_model,
     select_self_collision_pairs,
 )
-from .constraints import LinearEquality, LinearInequality
-from .controller import ControlOutput, SoftController
+from .constraints import LinearInequality
+from .controller import SoftController
 from .exceptions import (
     AssetNotFoundError,
     InvalidParameterError,
@@ -38,7 +38,7 @@ from .exceptions import (
 from .inequalities import InequalityTerm, JointBounds, PointHalfSpace
 from .kinematics import FrameState, Kinematics, SpatialFrameState
 from .robots import KNOWN_ROBOTS, RobotModel, example_robot_data_share, load_robot
-from .stack import Level, LevelReport, StackOutput, TaskStack
+from .stack import Level, LevelReport, StackOutput, StackStatistics, TaskStack
 from .switching import (
     Command,
     Condition,
@@ -53,7 +53,7 @@ from .switching import (
     UnknownPhaseError,
 )
 from .simulation import TaskLog, Trajectory, frame_poses, integrate, simulate
-from .solvers import DEFAULT_SOLVER, QPResult, SoftWeightedSolver, SolveStatus, available_solvers, make_backend
+from .solvers import DEFAULT_SOLVER, Certificate, QPBackend, QPResult, SolveStatus, available_solvers, make_backend
 from .tasks import (
     DEFAULT_CAMERAS,
     CameraMount,

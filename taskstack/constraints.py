@@ -1,8 +1,8 @@
 """Linear constraints on the joint accelerations ``x = q̈`` (rad/s²).
 
-Hard constraints hold in every QP (DESIGN.md section 3, level 0). Issue-level
-terms (joint bounds, collision distance) produce these rows; users may pass
-their own.
+Hard constraints hold in every QP (design document section 3, level 0). The
+inequality terms (joint bounds, collision distance, half-spaces) produce these
+rows; an equality is a row with ``lower = upper``.
 """
 
 from __future__ import annotations
@@ -12,20 +12,6 @@ from typing import NamedTuple
 import numpy as np
 
 from ._validation import as_array
-
-
-class LinearEquality(NamedTuple):
-    """Rows ``A q̈ = b``; A has shape (m, nv), b shape (m,)."""
-
-    A: np.ndarray
-    b: np.ndarray
-
-    @classmethod
-    def checked(cls, A, b, nv: int) -> "LinearEquality":
-        """Validate shapes and finiteness."""
-        A = np.atleast_2d(np.asarray(A, dtype=float))
-        A = as_array("equality A", A, (A.shape[0], nv))
-        return cls(A, as_array("equality b", b, (A.shape[0],)))
 
 
 class LinearInequality(NamedTuple):
@@ -54,20 +40,3 @@ class LinearInequality(NamedTuple):
         """Rows ``C q̈ ≤ c``."""
         C = np.atleast_2d(np.asarray(C, dtype=float))
         return cls(C, np.full(C.shape[0], -np.inf), np.asarray(c, dtype=float))
-
-
-def stack_equalities(items, nv: int) -> tuple[np.ndarray, np.ndarray]:
-    """Stack equality constraints into one (A, b)."""
-    items = list(items)
-    if not items:
-        return np.zeros((0, nv)), np.zeros(0)
-    return np.vstack([e.A for e in items]), np.concatenate([e.b for e in items])
-
-
-def stack_inequalities(items, nv: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Stack inequality constraints into one (C, lower, upper)."""
-    items = list(items)
-    if not items:
-        return np.zeros((0, nv)), np.zeros(0), np.zeros(0)
-    return (np.vstack([c.C for c in items]), np.concatenate([c.lower for c in items]),
-            np.concatenate([c.upper for c in items]))

@@ -1,77 +1,50 @@
-"""A soft-weighted controller: one control step = kinematics once, every task's term, one QP.
+"""The soft-weighted controller: a one-level :class:`~taskstack.stack.TaskStack` (eq. 1.10).
 
 The decision variable is ``q̈`` (rad/s², acceleration-level control, thesis
-section 2.2.1). This is the soft mode of DESIGN.md section 3 (eq. 1.10).
+section 2.2.1). :class:`SoftController` is a convenience over the one engine:
+its tasks form one level, weighted against each other, with optional hard
+inequality terms — the same compiled level step, certificate and reports
+as every stack.
 """
 
 from __future__ import annotations
 
-from typing import Callable, Iterable, Mapping, NamedTuple, Sequence
+from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
-from .constraints import LinearEquality, LinearInequality
 from .exceptions import InvalidParameterError
-from .solvers.backends import DEFAULT_SOLVER, QPBackend, QPResult, SolveStatus
-from .solvers.soft import SoftWeightedSolver
-from .tasks.base import LeastSquaresTerm, Task
-
-ConstraintFn = Callable[..., tuple[Iterable[LinearEquality], Iterable[LinearInequality]]]
-
-
-class ControlOutput(NamedTuple):
-    """Result of one control step.
-
-    Attributes:
-        qdd: Joint accelerations to apply (rad/s²), shape (nv,); zeros on a
-            failed solve, never NaN.
-        status: Solve status (see :class:`~taskstack.solvers.SolveStatus`).
-        terms: Each task's least-squares term at this step, by task name.
-        result: The raw :class:`~taskstack.solvers.QPResult`.
-    """
-
-    qdd: np.ndarray
-    status: SolveStatus
-    terms: dict[str, LeastSquaresTerm]
-    result: QPResult
-
-    @property
-    def ok(self) -> bool:
-        """True if the QP was solved to optimality."""
-        return self.status is SolveStatus.OPTIMAL
+from .inequalities import InequalityTerm
+from .solvers.backends import DEFAULT_SOLVER, QPBackend
+from .stack import Level, TaskStack
+from .tasks.base import Task
 
 
-class SoftController:
-    """Soft-weighted task controller (eq. 1.10) over a set of tasks.
+class SoftController(TaskStack):
+    """Soft-weighted task controller (eq. 1.10): ``min Σ_i w_i ½‖A_i q̈ − b_i‖²_{W_i} + ½εμ²‖q̈‖²`` s.t. hard rows.
+
+    ``step(q, v)`` returns a :class:`~taskstack.stack.StackOutput` (``qdd`` in rad/s², ``status``,
+    ``terms``, one :class:`~taskstack.stack.LevelReport`).
 
     Args:
-        robot: The :class:`~taskstack.robots.RobotModel`; its kinematics
-            buffer is updated once per :meth:`step`.
+        robot: The :class:`~taskstack.robots.RobotModel`; its kinematics buffer is updated once per step.
         tasks: Task terms; names must be unique.
-        weights: Scalar weight per task: None (all 1), a sequence in task
-            order, or a mapping name → weight (missing names get 1).
-        solver: back-end name (default ``DEFAULT_SOLVER``, the compiled dual active set) or a back-end.
-        epsilon: Regularization ε on ‖q̈‖².
-        constraints: Optional ``f(kinematics) -> (equalities, inequalities)``
-            evaluated each step (hard constraints).
+        weights: Scalar weight per task: None (all 1), a sequence in task order, or a mapping
+            name → weight (missing names get 1).
+        hard: Inequality terms that hold in every solve (joint bounds, ...).
+        solver: Back-end name (default ``DEFAULT_SOLVER``, the compiled dual active set) or a back-end.
+        epsilon: Regularization ε on ‖q̈‖², relative to the scale μ of the weighted rows.
         **settings: Back-end settings.
 
     Raises:
-        InvalidParameterError: no tasks, duplicate names, a task built for a
-            different robot size, or negative/non-finite weights.
+        InvalidParameterError: no tasks, duplicate names, a task built for a different robot size,
+            negative/non-finite weights, weights for unknown tasks.
+        UnknownSolverError: an unknown back-end name.
     """
 
-    def __init__(
-        self,
-        robot,
-        tasks: Sequence[Task],
-        weights: Sequence[float] | Mapping[str, float] | None = None,
-        *,
-        solver: str | QPBackend = DEFAULT_SOLVER,
-        epsilon: float = 1e-6,
-        constraints: ConstraintFn | None = None,
-        **settings,
-    ):
+    def __init__(self, robot, tasks: Sequence[Task], weights: Sequence[float] | Mapping[str, float] | None = None, *,
+                 hard: Iterable[InequalityTerm] = (), solver: str | QPBackend = DEFAULT_SOLVER,
+                 epsilon: float = 1e-6, **settings):
         tasks = list(tasks)
         if not tasks:
             raise InvalidParameterError("a controller needs at least one task, got none")
@@ -79,20 +52,20 @@ class SoftController:
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
             raise InvalidParameterError(f"task names must be unique, duplicated: {dup}")
-        for t in tasks:
-            if t.nv != robot.nv:
-                raise InvalidParameterError(f"task {t.name!r} has nv={t.nv}, robot {robot.name!r} has nv={robot.nv}")
-        self.robot = robot
-        self.tasks = tasks
-        self.weights = self._parse_weights(weights, names)
-        self.constraints = constraints
-        self.solver = SoftWeightedSolver(robot.nv, solver=solver, epsilon=epsilon, **settings)
+        level = Level(tasks, self._parse_weights(weights, names), name="soft")
+        super().__init__(robot, [level], hard=hard, mode="soft", level_weights=[1.0], solver=solver,
+                         epsilon=epsilon, **settings)
+
+    @property
+    def weights(self) -> list[float]:
+        """The tasks' weights, in task order."""
+        return list(self.levels[0].weights)
 
     @staticmethod
     def _parse_weights(weights, names) -> list[float]:
         if weights is None:
-            out = [1.0] * len(names)
-        elif isinstance(weights, Mapping):
+            return [1.0] * len(names)
+        if isinstance(weights, Mapping):
             unknown = sorted(set(weights) - set(names))
             if unknown:
                 raise InvalidParameterError(f"weights name unknown tasks {unknown}; tasks are {names}")
@@ -105,12 +78,3 @@ class SoftController:
         if bad:
             raise InvalidParameterError(f"task weights must be finite and >= 0, got {bad}")
         return out
-
-    def step(self, q, v) -> ControlOutput:
-        """Compute q̈ at the measured state (q, v): one kinematics update, all terms, one QP."""
-        kin = self.robot.kinematics
-        kin.update(q, v)
-        terms = {t.name: t.compute(kin) for t in self.tasks}
-        eqs, ineqs = self.constraints(kin) if self.constraints is not None else ((), ())
-        result = self.solver.solve(list(terms.values()), self.weights, eqs, ineqs)
-        return ControlOutput(result.x, result.status, terms, result)

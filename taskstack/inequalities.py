@@ -17,7 +17,7 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
-from ._kernels import joint_acceleration_bounds
+from ._joint_bound_kernels import joint_acceleration_bounds
 from ._validation import as_scalar, as_vector
 from .constraints import LinearInequality
 from .exceptions import InvalidParameterError

@@ -319,9 +319,9 @@ def test_controller_epsilon_must_be_positive(ur5, epsilon):
         ts.SoftController(ur5, [ts.PostureTask(ur5)], epsilon=epsilon)
 
 
-def test_solver_epsilon_must_be_positive():
+def test_stack_epsilon_must_be_positive(ur5):
     with pytest.raises(ts.InvalidParameterError, match="epsilon"):
-        ts.SoftWeightedSolver(6, epsilon=-1.0)
+        ts.TaskStack(ur5, [ts.PostureTask(ur5)], epsilon=-1.0)
 
 
 def test_controller_task_weight_must_be_nonnegative(ur5):

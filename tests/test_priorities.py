@@ -232,7 +232,8 @@ def test_each_level_reaches_the_least_squares_optimum_restricted_to_the_levels_a
 
     The expected residuals come from the independent nullspace-projection
     solution (thesis Fig. 1.4 construction) with ε → 0; the stack uses a
-    small ε = 1e-10, so they agree to ~1e-6.
+    small ε = 1e-10 (relative to each level's scale: ε μ_k² with μ_k its largest
+    row norm), so they agree to ~1e-6 relative to the level's target ‖b_k‖.
     """
     nv, levels, _ = data.draw(synthetic_stacks(regime))
     out = synthetic_stack(nv, levels, epsilon=1e-10).solve(NO_KINEMATICS)
@@ -240,7 +241,7 @@ def test_each_level_reaches_the_least_squares_optimum_restricted_to_the_levels_a
     x_ref, _ = hierarchical_least_squares(levels)
     for k, (A, b) in enumerate(levels):
         expected = np.linalg.norm(A @ x_ref - b)
-        assert out.levels[k].residual == pytest.approx(expected, rel=1e-6, abs=1e-7)
+        assert out.levels[k].residual == pytest.approx(expected, rel=1e-6, abs=1e-6 * max(1.0, np.linalg.norm(b)))
 
 
 def test_free_dof_report_counts_what_the_levels_above_left(rng):

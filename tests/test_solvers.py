@@ -17,6 +17,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import taskstack as ts
+from _support import FixedRows, FixedTask
 
 BACKENDS = ["dual_active_set", "proxqp", "quadprog", "daqp"]
 
@@ -255,15 +256,14 @@ def test_dual_active_set_certifies_infeasibility_itself():
     np.testing.assert_array_equal(result.x, np.zeros(2))
 
 
-def test_dual_active_set_hands_equality_rows_to_its_fallback():
-    """Equality rows are outside its domain: daqp solves them, and the message says so."""
+def test_dual_active_set_solves_equality_rows_as_two_sided_rows():
+    """Equality rows enter the compiled method as rows b ≤ A x ≤ b: its own answer, certified, equals the KKT
+    solution."""
     H, g, A, b, _, _, _ = random_qp(0)
-    result = ts.make_backend("dual_active_set").solve(H, g, A=A, b=b)
-    assert result.status is ts.SolveStatus.OPTIMAL
-    assert "daqp fallback" in result.message
-    np.testing.assert_allclose(result.x, kkt_solve(H, g, A, b), atol=1e-6)
-    alone = own_dual_active_set().solve(H, g, A=A, b=b)
-    assert alone.status is ts.SolveStatus.ERROR and "equality rows" in alone.message
+    result = own_dual_active_set().solve(H, g, A=A, b=b)
+    assert result.status is ts.SolveStatus.OPTIMAL and result.method == "dual_active_set" and not result.fallbacks
+    assert result.certificate.ok
+    np.testing.assert_allclose(result.x, kkt_solve(H, g, A, b), atol=1e-8)
 
 
 @pytest.mark.parametrize("bad", [-1, 2.5, True, "10"])
@@ -325,45 +325,71 @@ def test_proxqp_recovers_after_an_infeasible_solve():
 
 
 # --------------------------------------------------------------------------- soft-weighted solve (eq. 1.10)
+class FakeRobot:
+    """What a TaskStack needs from a robot when every term ignores the kinematics."""
+
+    def __init__(self, nv: int):
+        self.nv = nv
+        self.name = f"fake{nv}"
+        self.kinematics = None
+
+
+def soft_stack(n, tasks, weights=None, hard=(), eps=1e-6, solver="dual_active_set"):
+    """A soft one-level stack of fixed tasks (``SoftController``'s engine) on a fake robot."""
+    return ts.SoftController(FakeRobot(n), tasks, weights, hard=hard, solver=solver, epsilon=eps)
+
+
+def scale(*rows):
+    """μ: the largest row norm of the weighted rows (the soft QP's ε is ε μ²)."""
+    return max(np.linalg.norm(np.vstack(rows), axis=1))
+
+
 @pytest.mark.parametrize("solver", BACKENDS)
 def test_soft_solve_identity_term_shrinks_by_regularization(solver):
-    """One term A = I, W = I, weight 1: min ½‖x − b‖² + ½ε‖x‖² gives x = b / (1 + ε)."""
+    """One term A = I, weight 1 (μ = 1): min ½‖x − b‖² + ½ε‖x‖² gives x = b / (1 + ε)."""
     eps = 0.5
     b = np.array([1.0, -2.0, 3.0, 0.5])
-    result = ts.SoftWeightedSolver(4, solver=solver, epsilon=eps).solve([term(np.eye(4), b)])
-    assert result.ok
-    np.testing.assert_allclose(result.x, b / (1.0 + eps), atol=1e-8)
+    out = soft_stack(4, [FixedTask(np.eye(4), b)], eps=eps, solver=solver).solve(None)
+    assert out.ok
+    np.testing.assert_allclose(out.qdd, b / (1.0 + eps), atol=1e-8)
 
 
 @pytest.mark.parametrize("solver", BACKENDS)
 def test_soft_solve_weighted_term_matches_normal_equations(solver, rng):
-    """A term with weight matrix W and task weight w: x = (w AᵀWA + εI)⁻¹ w AᵀW b."""
+    """A term with weight matrix W and task weight w: x = (w AᵀWA + εμ²I)⁻¹ w AᵀW b, μ the largest norm of
+    the rows √w L A (LᵀL = W)."""
     n, m, w, eps = 5, 4, 2.5, 0.1
     A = rng.standard_normal((m, n))
     b = rng.standard_normal(m)
     L = rng.standard_normal((m, m))
     W = L @ L.T + 0.1 * np.eye(m)
-    result = ts.SoftWeightedSolver(n, solver=solver, epsilon=eps).solve([term(A, b, W)], [w])
-    expected = np.linalg.solve(w * A.T @ W @ A + eps * np.eye(n), w * A.T @ W @ b)
-    assert result.ok
-    np.testing.assert_allclose(result.x, expected, atol=1e-7)
+    task = FixedTask(A, b, W)
+    mu = scale(np.sqrt(w) * task.sqrt_W @ A)
+    out = soft_stack(n, [task], [w], eps=eps, solver=solver).solve(None)
+    expected = np.linalg.solve(w * A.T @ W @ A + eps * mu**2 * np.eye(n), w * A.T @ W @ b)
+    assert out.ok
+    np.testing.assert_allclose(out.qdd, expected, atol=1e-7)
 
 
 @pytest.mark.parametrize("solver", BACKENDS)
 def test_soft_solve_combines_terms_by_weight(solver, rng):
-    """Two terms: x = (Σ w_k A_kᵀW_kA_k + εI)⁻¹ Σ w_k A_kᵀW_k b_k; a zero weight drops a term."""
+    """Two terms: x = (Σ w_k A_kᵀW_kA_k + εμ²I)⁻¹ Σ w_k A_kᵀW_k b_k; a zero weight drops a term."""
     n, eps = 4, 0.05
     A1, b1 = rng.standard_normal((3, n)), rng.standard_normal(3)
     A2, b2 = rng.standard_normal((2, n)), rng.standard_normal(2)
     W2 = np.diag([2.0, 0.0])
-    solver_ = ts.SoftWeightedSolver(n, solver=solver, epsilon=eps)
-    H = 1.0 * A1.T @ A1 + 3.0 * A2.T @ W2 @ A2 + eps * np.eye(n)
+    mu = scale(A1, np.sqrt(3.0) * np.sqrt(W2) @ A2)
+    H = 1.0 * A1.T @ A1 + 3.0 * A2.T @ W2 @ A2 + eps * mu**2 * np.eye(n)
     rhs = 1.0 * A1.T @ b1 + 3.0 * A2.T @ W2 @ b2
-    both = solver_.solve([term(A1, b1), term(A2, b2, W2)], [1.0, 3.0])
-    np.testing.assert_allclose(both.x, np.linalg.solve(H, rhs), atol=1e-7)
-    only_first = solver_.solve([term(A1, b1), term(A2, b2, W2)], [1.0, 0.0])
+    second = FixedTask(A2, b2, name="two")
+    second.W, second.sqrt_W = W2, np.sqrt(W2)  # a PSD weight with a zero entry (no Cholesky factor)
+    both = soft_stack(n, [FixedTask(A1, b1, name="one"), second], [1.0, 3.0], eps=eps, solver=solver).solve(None)
+    np.testing.assert_allclose(both.qdd, np.linalg.solve(H, rhs), atol=1e-7)
+    only_first = soft_stack(n, [FixedTask(A1, b1, name="one"), second], [1.0, 0.0], eps=eps,
+                            solver=solver).solve(None)
+    mu1 = scale(A1)
     np.testing.assert_allclose(
-        only_first.x, np.linalg.solve(A1.T @ A1 + eps * np.eye(n), A1.T @ b1), atol=1e-7
+        only_first.qdd, np.linalg.solve(A1.T @ A1 + eps * mu1**2 * np.eye(n), A1.T @ b1), atol=1e-7
     )
 
 
@@ -372,22 +398,38 @@ def test_soft_solve_respects_hard_inequality(solver):
     """With A = I, the bound x0 ≤ c (c < b0/(1+ε)) clips x0 to c and leaves the other coordinates at b/(1+ε)."""
     eps = 0.25
     b = np.array([2.0, -1.0, 0.5])
-    bound = ts.LinearInequality.upper_only(np.eye(3)[:1], [0.3])
-    result = ts.SoftWeightedSolver(3, solver=solver, epsilon=eps).solve([term(np.eye(3), b)], inequalities=[bound])
-    assert result.ok
-    np.testing.assert_allclose(result.x, [0.3, -1.0 / (1 + eps), 0.5 / (1 + eps)], atol=1e-6)
+    bound = FixedRows(np.eye(3)[:1], [-np.inf], [0.3])
+    out = soft_stack(3, [FixedTask(np.eye(3), b)], hard=[bound], eps=eps, solver=solver).solve(None)
+    assert out.ok
+    np.testing.assert_allclose(out.qdd, [0.3, -1.0 / (1 + eps), 0.5 / (1 + eps)], atol=1e-6)
 
 
 @pytest.mark.parametrize("solver", BACKENDS)
 def test_soft_solve_respects_hard_equality(solver):
-    """With A = I and the hard constraint x0 + x1 = 0, the optimum is the projection of b/(1+ε) onto that plane."""
+    """With A = I and the hard row x0 + x1 = 0 (lower = upper), the optimum is the projection of b/(1+ε)
+    onto that plane."""
     eps = 0.25
     b = np.array([2.0, 1.0, 0.5])
-    equality = ts.LinearEquality(np.array([[1.0, 1.0, 0.0]]), np.array([0.0]))
-    result = ts.SoftWeightedSolver(3, solver=solver, epsilon=eps).solve([term(np.eye(3), b)], equalities=[equality])
+    equality = FixedRows(np.array([[1.0, 1.0, 0.0]]), [0.0], [0.0])
+    out = soft_stack(3, [FixedTask(np.eye(3), b)], hard=[equality], eps=eps, solver=solver).solve(None)
     y = b / (1 + eps)
-    assert result.ok
-    np.testing.assert_allclose(result.x, [(y[0] - y[1]) / 2, (y[1] - y[0]) / 2, y[2]], atol=1e-6)
+    assert out.ok
+    np.testing.assert_allclose(out.qdd, [(y[0] - y[1]) / 2, (y[1] - y[0]) / 2, y[2]], atol=1e-6)
+
+
+@pytest.mark.parametrize("weight", [1e-3, 1.0, 1e7])
+def test_soft_slack_weight_is_the_level_weight(weight, rng):
+    """Eq. (1.10) as documented: level k's slack is weighted w_k exactly. Two levels on x ∈ ℝ²: level 1
+    pulls x0 to 1, level 2 (weight w) holds the row x0 ≤ 0 with slack. The soft QP
+    min ½(x0 − 1)² + ½x1² + w ½s² (+ ε terms) s.t. x0 − s ≤ 0 gives x0 = s = 1 / (1 + w)."""
+    pull = FixedTask(np.eye(2), np.array([1.0, 0.0]), name="pull")
+    row = FixedRows(np.array([[1.0, 0.0]]), [-np.inf], [0.0], name="row")
+    stack = ts.TaskStack(FakeRobot(2), [ts.Level([pull]), ts.Level(inequalities=[row])], mode="soft",
+                         level_weights=[1.0, weight], epsilon=1e-12)
+    out = stack.solve(None)
+    assert out.ok
+    assert out.qdd[0] == pytest.approx(1.0 / (1.0 + weight), rel=1e-6)
+    assert out.levels[1].slack == pytest.approx(out.qdd[0], rel=1e-6)
 
 
 # --------------------------------------------------------------------------- regularized redundant least squares
@@ -448,17 +490,22 @@ def test_controller_step_runs_kinematics_once(ur5):
 
 
 def test_controller_step_returns_the_soft_optimum(ur5):
-    """The controller's q̈ is the minimizer of Σ w_k ½‖A_k q̈ − b_k‖²_{W_k} + ½ε‖q̈‖² over the terms it reports."""
+    """The controller's q̈ is the minimizer of Σ w_k ½‖A_k q̈ − b_k‖²_{W_k} + ½εμ²‖q̈‖² over the terms it
+    reports (μ: the largest norm of the weighted rows √w_k L_k A_k)."""
     eps = 1e-3
     tasks = [ts.PositionTask(ur5, "tool0", [0.3, 0.1, 0.4], kp=5.0, name="p"), ts.PostureTask(ur5, np.zeros(6), name="j")]
     controller = ts.SoftController(ur5, tasks, weights={"j": 0.1}, epsilon=eps)
     q, v = np.array([0.0, -1.2, 1.4, -1.5, -1.5, 0.3]), np.full(6, 0.1)
     out = controller.step(q, v)
-    H = eps * np.eye(6)
+    rows = []
+    H = np.zeros((6, 6))
     rhs = np.zeros(6)
     for name, w in (("p", 1.0), ("j", 0.1)):
         t = out.terms[name]
         H += w * t.A.T @ t.W @ t.A
         rhs += w * t.A.T @ t.W @ t.b
+        rows.append(np.sqrt(w) * t.sqrt_W @ t.A)
+    mu = np.max(np.linalg.norm(np.vstack(rows), axis=1))
+    H += eps * mu**2 * np.eye(6)
     assert out.ok
     np.testing.assert_allclose(out.qdd, np.linalg.solve(H, rhs), atol=1e-6)

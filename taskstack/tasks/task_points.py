@@ -17,7 +17,7 @@ All three use the constant lever ``P_i = [I, −[r_i]×]`` (3×6): ``J_i = R_F P
 ``a_i = R_F (P_i c + ω × (ω × r_i))``; the centripetal part is linear in the
 products ``m(ω)`` of ω's components, so one pass over ``[P_i | Q_i]`` gives
 every point's Jacobian, velocity and drift (compiled:
-:func:`taskstack._kernels.task_point_kinematics`).
+:func:`taskstack.tasks._task_point_kernels.task_point_kinematics`).
 
 Relative references (eqs. 3.4–3.6): the reference is an offset ``δ_i`` from
 F's own origin, ``d_i = o_F + δ_i``. Substituting ``ö_F = J_o q̈ + a_o``
@@ -46,7 +46,7 @@ from ..exceptions import InvalidParameterError, TaskPointSingularityError
 from ..kinematics import Kinematics
 from .base import LeastSquaresTerm, Task, identity_weight
 from .._fastmath import cross
-from .._kernels import task_point_kinematics, task_point_terms
+from ._task_point_kernels import task_point_kinematics, task_point_terms
 
 # Row-major cross-product matrix as a linear map of s: [s]× = (s @ _SKEW_T).reshape(3, 3).
 _SKEW_T = np.zeros((3, 9))

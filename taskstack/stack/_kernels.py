@@ -1,0 +1,600 @@
+"""Compiled steps of the task stack: one level of the hierarchy (eq. 1.9), posed, solved, certified, applied.
+
+This is the one implementation of a level's step, for both modes (the soft
+mode, eq. 1.10, is one level holding every task) and for every QP back-end:
+:func:`run_levels` runs level after level with the compiled dual active set
+until a level needs another method; the caller gets that level's QP from
+:func:`level_qp`, solves it with its back-end and hands the answer to
+:func:`finish_level`, then resumes :func:`run_levels` below it.
+
+**A level's QP, normalized.** Level k has weighted task rows ``M`` (m, nv)
+with targets ``r`` and one-sided inequality rows ``G x ≤ h`` (ms rows); the
+levels above left ``x = x̂ + Z z`` (Z an orthonormal basis of the free
+directions, nz columns) and inequality locks ``LG x ≤ Lh``. With the level's
+scale ``μ`` — the largest row norm of M (of G for a level without tasks;
+1 if both are zero) — the level solves, in ``y = (z, σ)``::
+
+    min ½‖M Z z − e‖²/μ² + ½ε‖x̂ + Z z‖² + ½‖σ‖²        e = r − M x̂
+    s.t. lower ≤ C x ≤ upper                              (hard rows)
+         LG x ≤ Lh                                        (locks of the levels above)
+         G x − c ⊙ σ ≤ h                                  (the level's rows, slack s = c ⊙ σ)
+
+which is eq. (1.9), ``½‖M x − r‖² + ½‖s‖² + ½εμ²‖x‖²``, divided by μ²
+(``c_i = μ / √w_i`` with ``w_i`` the row's slack weight: 1 in strict mode,
+the level weight in soft mode). So ε is relative to the level's own scale and
+multiplying a level's task weights by any factor leaves the conditioning
+unchanged. The objective is a least-squares problem ``½‖F z − f‖²`` with
+``F = [MZ/μ; √ε I]``: it is factored by a Householder QR of F
+(:func:`taskstack._linalg.least_squares_factor`), never through ``FᵀF``, and
+the factor goes to the dual active set directly.
+
+**Stages.** A level without task rows first solves with its own rows hard
+(no σ): if they can hold, the slack is exactly 0 and x the least-norm point
+that satisfies them — the lexicographic optimum. Only if that QP is
+certified infeasible does the slack QP decide. A level with task rows and
+inequality rows solves the slack QP at once (the trade-off of eq. 1.9).
+
+**Rows on z.** ``lower − C x̂ ≤ C Z z ≤ upper − C x̂``. Once a level has
+been applied, a bound that misses ``z = 0`` by no more than the
+certificate's tolerance (the levels above are exact only to that) is
+widened to include it; a larger miss is kept, and the QP must restore the
+row. Rows the locks made constant
+(``‖C_i Z‖∞ ≤ 1e-12 ‖C_i‖∞``) are dropped if they hold at ``z = 0`` and make
+the stage infeasible if they do not.
+
+**After the solve.** ``x̂ ← x̂ + Z z``; unless it is the last level,
+``Z ← Z N`` with N a basis of the nullspace of ``MZ``, rank decided by QR
+pivots above ``rank_tol · μ``; the level's rows join the locks with their
+slack, ``G x ≤ h + s``. A level left with nz = 0 only reports how far its
+rows are violated; a level with non-finite rows is skipped.
+
+Every answer is certified (:mod:`taskstack.solvers.certificate`) on the
+normalized QP before it is applied.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from .._linalg import least_squares_factor, matmul, matvec, nullspace_basis, rmatvec
+from ..solvers._dual_active_set import QP_INFEASIBLE, QP_OPTIMAL, dual_active_set
+from ..solvers.certificate import TOLERANCE, dual_tolerance, kkt_residuals
+
+_CONSTANT_ROW = 1e-12  # ‖C_i Z‖∞ / ‖C_i‖∞ at or below which a row no longer depends on z
+
+# Stages of a level.
+HARD = 0   # the level's own rows as hard rows (or no own rows)
+SLACK = 1  # the level's own rows with slack
+
+# Per-level outcome codes of run_levels / finish_level.
+DONE = 0          # solved and applied
+SKIPPED = 1       # non-finite rows: skipped
+NEEDS_QP = 2      # (run_levels) stopped here: the caller solves the stage's QP
+# Method codes.
+M_NONE = 0        # no QP: nothing left to move
+M_CLOSED = 1      # the unconstrained minimizer holds every row
+M_COMPILED = 2    # the compiled dual active set
+M_EXTERNAL = 3    # the caller's back-end (its name is known to the caller)
+
+
+class TaskRows(NamedTuple):
+    """Every level's weighted task rows in one block: level k is ``B[starts[k]:stops[k]]``, ``r[…]``."""
+
+    B: np.ndarray
+    r: np.ndarray
+    starts: np.ndarray
+    stops: np.ndarray
+
+
+class OwnRows(NamedTuple):
+    """Every level's one-sided rows ``G x ≤ h`` in one block (level k: ``starts[k]:stops[k]``) and each
+    row's slack weight ``w`` (1 in strict mode, the level weight in soft mode)."""
+
+    G: np.ndarray
+    h: np.ndarray
+    w: np.ndarray
+    starts: np.ndarray
+    stops: np.ndarray
+
+
+class HardRows(NamedTuple):
+    """Rows ``lower ≤ C x ≤ upper`` that hold in every QP (±inf or ``|bound| ≥ big``: absent side)."""
+
+    C: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+
+
+class Settings(NamedTuple):
+    """Numerical settings of a solve: ε (relative), the rank tolerance (relative), the infinite bound,
+    the compiled solver's iteration cap, and whether run_levels may use the compiled solver."""
+
+    eps: float
+    rank_tol: float
+    big: float
+    max_iter: int
+    compiled: bool
+
+
+class State(NamedTuple):
+    """What the levels solved so far left: ``x = x̂ + Z z``, the inequality locks ``LG x ≤ Lh``, and whether
+    x̂ comes from solved levels (only then are its rounding-size misses of a row widened away)."""
+
+    x_hat: np.ndarray
+    Z: np.ndarray
+    LG: np.ndarray
+    Lh: np.ndarray
+    widen: bool
+
+
+class Report(NamedTuple):
+    """Per level: outcome code, method code, free dimension at the start, and the slack of every own row
+    (physical units, aligned with :class:`OwnRows`)."""
+
+    code: np.ndarray
+    method: np.ndarray
+    free: np.ndarray
+    slack: np.ndarray
+
+
+def new_report(K: int, n_own: int) -> Report:
+    """An empty :class:`Report` for K levels and ``n_own`` own rows."""
+    return Report(np.zeros(K, dtype=np.int64), np.zeros(K, dtype=np.int64), np.zeros(K, dtype=np.int64),
+                  np.zeros(n_own))
+
+
+@njit(cache=True, nogil=True)
+def _max_row_norm(A):
+    best = 0.0
+    for i in range(A.shape[0]):
+        s = 0.0
+        for j in range(A.shape[1]):
+            s += A[i, j] * A[i, j]
+        best = max(best, s)
+    return math.sqrt(best)
+
+
+@njit(cache=True, nogil=True)
+def level_scale(M, G):
+    """The level's scale μ: the largest row norm of its task rows M, else of its own rows G, else 1."""
+    mu = _max_row_norm(M)
+    if mu > 0.0:
+        return mu
+    mu = _max_row_norm(G)
+    return mu if mu > 0.0 else 1.0
+
+
+@njit(cache=True, nogil=True)
+def _objective(M, r, state, eps, mu):
+    """``F = [MZ/μ; √ε I]``, ``f = [(r − M x̂)/μ; −√ε Zᵀx̂]`` of the level's least-squares objective in z."""
+    Z, x_hat = state.Z, state.x_hat
+    m = M.shape[0]
+    nz = Z.shape[1]
+    MZ = matmul(M, Z)
+    e = r - matvec(M, x_hat)
+    zx = rmatvec(Z, x_hat)
+    F = np.zeros((m + nz, nz))
+    f = np.zeros(m + nz)
+    inv = 1.0 / mu
+    se = math.sqrt(eps)
+    for i in range(m):
+        for j in range(nz):
+            F[i, j] = MZ[i, j] * inv
+        f[i] = e[i] * inv
+    for j in range(nz):
+        F[m + j, j] = se
+        f[m + j] = -se * zx[j]
+    return MZ, F, f
+
+
+@njit(cache=True, nogil=True)
+def _rows_on_z(C, lower, upper, state, big, n):
+    """Rows ``lower ≤ C x ≤ upper`` on z (padded to n columns): widened within tolerance, constant rows
+    dropped. Returns ``(rows, lo, hi, feasible)``; ``feasible`` False if a constant row cannot hold."""
+    Z, x_hat = state.Z, state.x_hat
+    m = C.shape[0]
+    nz = Z.shape[1]
+    CZ = matmul(C, Z)
+    keep = np.zeros(m, dtype=np.bool_)
+    lo = np.empty(m)
+    hi = np.empty(m)
+    feasible = True
+    count = 0
+    for i in range(m):
+        s = 0.0
+        mag = 0.0
+        cmax = 0.0
+        for j in range(C.shape[1]):
+            s += C[i, j] * x_hat[j]
+            mag += abs(C[i, j] * x_hat[j])
+            cmax = max(cmax, abs(C[i, j]))
+        czmax = 0.0
+        for j in range(nz):
+            czmax = max(czmax, abs(CZ[i, j]))
+        l_i = lower[i] - s if lower[i] > -big else -np.inf
+        u_i = upper[i] - s if upper[i] < big else np.inf
+        if state.widen:  # the certificate's row size at x̂, with the side's own bound
+            if 0.0 < l_i <= TOLERANCE * (mag + abs(lower[i]) + cmax):
+                l_i = 0.0
+            if 0.0 > u_i >= -TOLERANCE * (mag + abs(upper[i]) + cmax):
+                u_i = 0.0
+        if not czmax > _CONSTANT_ROW * cmax:
+            if l_i > 0.0 or u_i < 0.0:
+                feasible = False
+            continue
+        keep[i] = True
+        lo[i] = l_i
+        hi[i] = u_i
+        count += 1
+    rows = np.zeros((count, n))
+    lo_k = np.empty(count)
+    hi_k = np.empty(count)
+    k = 0
+    for i in range(m):
+        if keep[i]:
+            for j in range(nz):
+                rows[k, j] = CZ[i, j]
+            lo_k[k] = lo[i]
+            hi_k[k] = hi[i]
+            k += 1
+    return rows, lo_k, hi_k, feasible
+
+
+@njit(cache=True, nogil=True)
+def _stage_rows(hard, own_G, own_h, own_c, state, stage, big, n):
+    """Every row of a stage's QP on ``y = (z, σ)``: hard rows, locks, the level's own rows."""
+    nz = state.Z.shape[1]
+    ms = own_G.shape[0]
+    R1, l1, u1, ok1 = _rows_on_z(hard.C, hard.lower, hard.upper, state, big, n)
+    no_lower = np.full(state.LG.shape[0], -np.inf)
+    R2, l2, u2, ok2 = _rows_on_z(state.LG, no_lower, state.Lh, state, big, n)
+    if stage == SLACK:
+        GZ = matmul(own_G, state.Z)
+        Gx = matvec(own_G, state.x_hat)
+        R3 = np.zeros((ms, n))
+        l3 = np.full(ms, -np.inf)
+        u3 = np.empty(ms)
+        for i in range(ms):
+            for j in range(nz):
+                R3[i, j] = GZ[i, j]
+            R3[i, nz + i] = -own_c[i]
+            u3[i] = own_h[i] - Gx[i]
+        ok3 = True
+    else:
+        R3, l3, u3, ok3 = _rows_on_z(own_G, np.full(ms, -np.inf), own_h, state, big, n)
+    rows = np.concatenate((R1, R2, R3))
+    lo = np.concatenate((l1, l2, l3))
+    hi = np.concatenate((u1, u2, u3))
+    return rows, lo, hi, ok1 and ok2 and ok3
+
+
+class _Stage(NamedTuple):
+    """One stage's QP: factor L (H = L Lᵀ), unconstrained minimizer y0, H and g, rows, and whether every
+    constant row holds."""
+
+    L: np.ndarray
+    y0: np.ndarray
+    H: np.ndarray
+    g: np.ndarray
+    rows: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    feasible: bool
+    ok: bool
+
+
+@njit(cache=True, nogil=True)
+def _pose_stage(F, f, hard, own_G, own_h, own_c, state, stage, big):
+    nz = F.shape[1]
+    ms = own_G.shape[0]
+    n = nz + ms if stage == SLACK else nz
+    ok, Lz, z0 = least_squares_factor(F, f)
+    L = np.zeros((n, n))
+    y0 = np.zeros(n)
+    H = np.zeros((n, n))
+    g = np.zeros(n)
+    for i in range(nz):
+        y0[i] = z0[i]
+        for j in range(i + 1):
+            L[i, j] = Lz[i, j]
+    for i in range(nz, n):
+        L[i, i] = 1.0
+        H[i, i] = 1.0
+    for i in range(nz):  # H = FᵀF, g = −Fᵀf (the other back-ends and the certificate take them)
+        for j in range(i, nz):
+            s = 0.0
+            for k in range(F.shape[0]):
+                s += F[k, i] * F[k, j]
+            H[i, j] = s
+            H[j, i] = s
+        s = 0.0
+        for k in range(F.shape[0]):
+            s += F[k, i] * f[k]
+        g[i] = -s
+    rows, lo, hi, feasible = _stage_rows(hard, own_G, own_h, own_c, state, stage, big, n)
+    return _Stage(L, y0, H, g, rows, lo, hi, feasible, ok)
+
+
+@njit(cache=True, nogil=True)
+def certified(stage_qp, y, duals, big):
+    """True if ``y`` with ``duals`` passes the KKT certificate of the stage's QP (≤ TOLERANCE)."""
+    H, g = stage_qp.H, stage_qp.g
+    n = H.shape[0]
+    grad = np.zeros(n)
+    mag = np.zeros(n)
+    hmax = 0.0
+    gmax = 0.0
+    for i in range(n):
+        s = g[i]
+        a = abs(g[i])
+        for j in range(n):
+            t = H[i, j] * y[j]
+            s += t
+            a += abs(t)
+            hmax = max(hmax, abs(H[i, j]))
+        grad[i] = s
+        mag[i] = a
+        gmax = max(gmax, abs(g[i]))
+    p, st, c = kkt_residuals(grad, mag, 1e-12 * (hmax + gmax), stage_qp.rows, stage_qp.lo, stage_qp.hi, y, duals, big)
+    tol = dual_tolerance(stage_qp.L)
+    return p <= TOLERANCE and st <= tol and c <= tol
+
+
+@njit(cache=True, nogil=True)
+def _holds(rows, lo, hi, y):
+    for i in range(rows.shape[0]):
+        s = 0.0
+        for j in range(rows.shape[1]):
+            s += rows[i, j] * y[j]
+        if not (s <= hi[i] and s >= lo[i]):
+            return False
+    return True
+
+
+class _Level(NamedTuple):
+    """Level k's slices of the problem."""
+
+    M: np.ndarray
+    r: np.ndarray
+    G: np.ndarray
+    h: np.ndarray
+    c: np.ndarray
+    mu: float
+
+
+@njit(cache=True, nogil=True)
+def _level(tasks, own, k):
+    M = tasks.B[tasks.starts[k]:tasks.stops[k]]
+    r = tasks.r[tasks.starts[k]:tasks.stops[k]]
+    G = own.G[own.starts[k]:own.stops[k]]
+    h = own.h[own.starts[k]:own.stops[k]]
+    w = own.w[own.starts[k]:own.stops[k]]
+    mu = level_scale(M, G)
+    c = np.empty(w.shape[0])
+    for i in range(w.shape[0]):
+        c[i] = mu / math.sqrt(w[i])
+    return _Level(M, r, G, h, c, mu)
+
+
+@njit(cache=True, nogil=True)
+def level_qp(tasks, own, hard, state, k, stage, settings):
+    """Level k's QP of ``stage`` for an external back-end: ``(H, g, rows, lo, hi, feasible)``
+    on ``y = (z, σ)`` (module docstring)."""
+    lv = _level(tasks, own, k)
+    MZ, F, f = _objective(lv.M, lv.r, state, settings.eps, lv.mu)
+    sq = _pose_stage(F, f, hard, lv.G, lv.h, lv.c, state, stage, settings.big)
+    return sq.H, sq.g, sq.rows, sq.lo, sq.hi, sq.feasible
+
+
+@njit(cache=True, nogil=True)
+def _apply(tasks, own, state, k, stage, y, lock, settings, report):
+    """Apply level k's certified stage solution y: ``x̂ + Z z``, the nullspace lock, the inequality locks."""
+    lv = _level(tasks, own, k)
+    Z = state.Z
+    nz = Z.shape[1]
+    ms = lv.G.shape[0]
+    x_new = state.x_hat + matvec(Z, y[:nz].copy())
+    Z_new = Z
+    if lock and lv.M.shape[0] > 0:
+        MZ = matmul(lv.M, Z)
+        Z_new, _ = nullspace_basis(MZ, Z, settings.rank_tol * lv.mu)
+    LG, Lh = state.LG, state.Lh
+    if ms:
+        h_locked = lv.h.copy()
+        for i in range(ms):
+            s = lv.c[i] * max(y[nz + i], 0.0) if stage == SLACK else 0.0
+            report.slack[own.starts[k] + i] = s
+            h_locked[i] += s
+        LG = np.concatenate((LG, lv.G))
+        Lh = np.concatenate((Lh, h_locked))
+    return State(x_new, Z_new, LG, Lh, True)
+
+
+@njit(cache=True, nogil=True)
+def _no_freedom(own, state, k, report):
+    """Level k with nz = 0: its rows' violation at x̂ is its slack; they join the locks."""
+    G = own.G[own.starts[k]:own.stops[k]]
+    h = own.h[own.starts[k]:own.stops[k]]
+    ms = G.shape[0]
+    if not ms:
+        return state
+    viol = np.zeros(ms)
+    Gx = matvec(G, state.x_hat)
+    for i in range(ms):
+        viol[i] = max(Gx[i] - h[i], 0.0)
+        report.slack[own.starts[k] + i] = viol[i]
+    return State(state.x_hat, state.Z, np.concatenate((state.LG, G)), np.concatenate((state.Lh, h + viol)),
+                 state.widen)
+
+
+@njit(cache=True, nogil=True)
+def finish_level(tasks, own, hard, state, k, stage, y, duals, lock, method, settings, report):
+    """Level k's stage answered by an external back-end: certify y on the normalized QP and apply it.
+
+    Returns ``(applied, state)``; ``applied`` False (state unchanged) if y fails the certificate.
+    """
+    lv = _level(tasks, own, k)
+    MZ, F, f = _objective(lv.M, lv.r, state, settings.eps, lv.mu)
+    sq = _pose_stage(F, f, hard, lv.G, lv.h, lv.c, state, stage, settings.big)
+    if not certified(sq, y, duals, settings.big):
+        return False, state
+    report.code[k] = DONE
+    report.method[k] = method
+    return True, _apply(tasks, own, state, k, stage, y, lock, settings, report)
+
+
+@njit(cache=True, nogil=True)
+def run_levels(tasks, own, hard, state, finite, entry, locks, k_from, stage_from, settings, report):
+    """Levels ``k_from, …`` (level ``k_from`` from stage ``stage_from``), each posed, solved by the compiled
+    dual active set (if ``settings.compiled``), certified and applied, until one needs another method.
+
+    Args:
+        tasks, own, hard: The problem (:class:`TaskRows`, :class:`OwnRows`, :class:`HardRows`).
+        state: :class:`State` after the levels above ``k_from``.
+        finite: Per level, False if its rows hold a NaN/inf (the level is skipped).
+        entry: Per level, the stage it starts from (:data:`HARD` or :data:`SLACK`).
+        locks: Per level, whether its rows lock the directions they use (False for the last level).
+        settings: :class:`Settings`.
+        report: :class:`Report`, filled in for every level handled.
+
+    Returns:
+        ``(k, stage, state)``: the first level not finished and the stage whose QP it needs (``k`` = K if
+        every level is done), and the state the levels before it left.
+    """
+    K = tasks.starts.shape[0]
+    stage = stage_from
+    k = k_from
+    while k < K:
+        nz = state.Z.shape[1]
+        report.free[k] = nz
+        if not finite[k]:
+            report.code[k] = SKIPPED
+            k += 1
+            stage = entry[k] if k < K else HARD
+            continue
+        if nz == 0:
+            report.code[k] = DONE
+            report.method[k] = M_NONE
+            state = _no_freedom(own, state, k, report)
+            k += 1
+            stage = entry[k] if k < K else HARD
+            continue
+        lv = _level(tasks, own, k)
+        MZ, F, f = _objective(lv.M, lv.r, state, settings.eps, lv.mu)
+        sq = _pose_stage(F, f, hard, lv.G, lv.h, lv.c, state, stage, settings.big)
+        if not sq.ok:
+            return k, stage, state
+        ms = lv.G.shape[0]
+        if not sq.feasible:
+            if stage == HARD and ms > 0:
+                stage = SLACK  # a constant own row cannot hold: the slack QP decides
+                continue
+            return k, stage, state
+        if _holds(sq.rows, sq.lo, sq.hi, sq.y0) and certified(sq, sq.y0, np.zeros(sq.rows.shape[0]), settings.big):
+            y = sq.y0
+            report.method[k] = M_CLOSED
+        else:
+            if not settings.compiled:
+                return k, stage, state
+            status, y, duals, _ = dual_active_set(sq.L, sq.y0, sq.rows, sq.lo, sq.hi, settings.big,
+                                                  settings.max_iter)
+            if status == QP_INFEASIBLE and stage == HARD and ms > 0:
+                stage = SLACK  # certified: the own rows cannot hold as hard rows
+                continue
+            if status != QP_OPTIMAL or not certified(sq, y, duals, settings.big):
+                return k, stage, state
+            report.method[k] = M_COMPILED
+        report.code[k] = DONE
+        state = _apply(tasks, own, state, k, stage, y, locks[k], settings, report)
+        k += 1
+        stage = entry[k] if k < K else HARD
+    return K, HARD, state
+
+
+# ----------------------------------------------------------------------------- row bookkeeping of a step
+@njit(cache=True, nogil=True)
+def one_sided_rows(C, lower, upper, big):
+    """Rows ``G x ≤ h`` equivalent to ``lower ≤ C x ≤ upper``: ``C x ≤ upper`` for every finite upper side,
+    then ``−C x ≤ −lower`` for every finite lower side (a side with ``|bound| ≥ big`` or ±inf is absent).
+
+    Returns:
+        ``(G, h, finite)``: ``finite`` is False if C has a non-finite entry or a bound is NaN (such a
+        row would otherwise vanish silently).
+    """
+    m, n = C.shape
+    finite = inequality_rows_finite(C, lower, upper)
+    count = 0
+    for i in range(m):
+        if upper[i] < big:
+            count += 1
+        if lower[i] > -big:
+            count += 1
+    G = np.empty((count, n))
+    h = np.empty(count)
+    k = 0
+    for i in range(m):
+        if upper[i] < big:
+            for j in range(n):
+                G[k, j] = C[i, j]
+            h[k] = upper[i]
+            k += 1
+    for i in range(m):
+        if lower[i] > -big:
+            for j in range(n):
+                G[k, j] = -C[i, j]
+            h[k] = -lower[i]
+            k += 1
+    return G, h, finite
+
+
+@njit(cache=True, nogil=True)
+def inequality_rows_finite(C, lower, upper):
+    """True if every entry of C is finite and no bound is NaN (bounds may be ±inf)."""
+    m, n = C.shape
+    for i in range(m):
+        if math.isnan(lower[i]) or math.isnan(upper[i]):
+            return False
+        for j in range(n):
+            if not math.isfinite(C[i, j]):
+                return False
+    return True
+
+
+@njit(cache=True, nogil=True)
+def level_rows_finite(B, r, starts, stops):
+    """Per level k: every entry of ``B[starts[k]:stops[k]]`` and ``r[starts[k]:stops[k]]`` is finite."""
+    K = starts.shape[0]
+    out = np.ones(K, dtype=np.bool_)
+    n = B.shape[1]
+    for k in range(K):
+        for i in range(starts[k], stops[k]):
+            bad = not math.isfinite(r[i])
+            for j in range(n):
+                if bad:
+                    break
+                bad = not math.isfinite(B[i, j])
+            if bad:
+                out[k] = False
+                break
+    return out
+
+
+@njit(cache=True, nogil=True)
+def level_squared_residuals(B, r, x, starts, stops):
+    """``‖B_k x − r_k‖²`` for each level's block of rows ``starts[k]:stops[k]`` (task units², per level)."""
+    K = starts.shape[0]
+    out = np.zeros(K)
+    n = x.shape[0]
+    for k in range(K):
+        s = 0.0
+        for i in range(starts[k], stops[k]):
+            e = -r[i]
+            for j in range(n):
+                e += B[i, j] * x[j]
+            s += e * e
+        out[k] = s
+    return out

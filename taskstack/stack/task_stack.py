@@ -1,0 +1,478 @@
+"""A task stack with priority levels, solved as a strict hierarchy (eq. 1.9) or soft-weighted (eq. 1.10).
+
+Levels ``1..K`` each hold equality tasks (weighted within the level) and
+optionally inequality terms; hard constraints (level 0) hold in every QP
+(design document, section 3).
+
+**Strict mode (1.9)** — for k = 1..K::
+
+    x_k* = argmin ½‖A_k x − b_k‖²_{W_k} + ½‖s_k‖² + ½ε μ_k²‖x‖²
+           s.t. hard constraints, C_k x ≤ c_k + s_k,
+                A_j x = A_j x_j*,  C_j x ≤ c_j + s_j*   (j < k)
+
+The lock keeps what level j *achieved*, not its target: an unreachable
+higher task keeps its best residual and lower levels use what is left. ε is
+relative to the level's scale μ_k (the largest norm of its weighted task
+rows), so a level's solution depends only on the ratios of its weights and
+scaling them never changes it, nor any level above. A level with inequality
+rows and no tasks first holds them as hard rows (slack exactly 0 if they
+can hold: the lexicographic optimum); only if they cannot does its slack
+decide. The locks are kept by the nullspace parametrization ``x = x̂ + Z z``
+(Z orthonormal, updated by a column-pivoted QR of each level's rows), so
+rank-deficient locks never reach a solver.
+
+**Soft mode (1.10)** — one QP::
+
+    min Σ_k w_k (½‖A_k x − b_k‖²_{W_k} + ½‖s_k‖²) + ½ε μ²‖x‖²
+    s.t. hard constraints,  C_k x ≤ c_k + s_k
+
+(μ the largest norm of the rows ``√w_k A_k``): the slack of level k's rows
+is weighted ``w_k``, exactly; a level with ``w_k = 0`` is left out.
+
+Both modes run through the same compiled level step
+(:mod:`taskstack.stack._kernels`): the soft mode is one level. Every QP
+answer is certified (KKT residuals ≤ 1e-9, :mod:`taskstack.solvers.certificate`)
+before it is applied; the default compiled dual active set hands what it
+cannot certify to its fallbacks (``daqp``, then ``proxqp``), and a level that
+no method settles keeps the levels above it and reports why. Each
+:class:`LevelReport` names the method that settled the level and how many
+fallbacks ran; :attr:`TaskStack.statistics` counts them over the stack's life.
+
+Robustness: a level whose rows are not finite is skipped and reported
+``non_finite_input`` (the levels above keep their solution); non-finite hard
+rows fail the whole step. q̈ is projected onto the hard box rows (joint
+bounds) at the end; the output reports the violation the projection removed,
+and a violation beyond rounding makes the step ``uncertified``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from .._validation import as_scalar
+from ..constraints import LinearInequality
+from ..exceptions import InvalidParameterError
+from ..inequalities import InequalityTerm
+from ..kinematics import Kinematics
+from ..solvers.backends import (DEFAULT_SOLVER, INF, DualActiveSetBackend, QPBackend, QPResult, SolveStatus,
+                                check_solver, make_backend)
+from ..solvers.certificate import TOLERANCE
+from ..tasks.base import LeastSquaresTerm, Task, is_identity_weight
+from . import _kernels as K
+from .levels import Level, LevelReport, StackOutput, as_level
+
+MODES = ("strict", "soft")
+_EMPTY = np.zeros(0)
+_METHODS = {K.M_NONE: "none", K.M_CLOSED: "closed_form", K.M_COMPILED: DualActiveSetBackend.name}
+
+
+@dataclass
+class StackStatistics:
+    """What a stack's solves needed, counted since it was built (or since :meth:`TaskStack.reset_statistics`).
+
+    Attributes:
+        steps: Calls of :meth:`TaskStack.solve` (or ``step``).
+        external_solves: Level QPs that went to a back-end call from Python (a fallback, or a
+            non-compiled back-end).
+        fallbacks: Methods that failed before another one settled a level (or none did).
+        failures: Levels that no method settled (status neither optimal nor non-finite input).
+    """
+
+    steps: int = 0
+    external_solves: int = 0
+    fallbacks: int = 0
+    failures: int = 0
+
+
+class _Problem:
+    """One step's rows, as the compiled level step takes them, plus what the reports need."""
+
+    __slots__ = ("tasks", "own", "hard", "finite", "entry", "locks", "own_level")
+
+    def __init__(self, tasks, own, hard, finite, entry, locks, own_level):
+        self.tasks, self.own, self.hard = tasks, own, hard
+        self.finite, self.entry, self.locks, self.own_level = finite, entry, locks, own_level
+
+
+class TaskStack:
+    """Prioritized task stack on one robot; ``step`` solves it in strict or soft mode.
+
+    Args:
+        robot: The :class:`~taskstack.robots.RobotModel` (its kinematics is updated once per :meth:`step`).
+        levels: Highest priority first. Each item is a :class:`Level`, a task, an inequality term, or a
+            sequence of tasks/terms.
+        hard: Inequality terms that hold in every QP (joint bounds, hard collision rows).
+        mode: ``"strict"`` (default) or ``"soft"``.
+        level_weights: Soft mode's weight per level; default ``1e-3^(k−1)``: each level 1000× below the
+            one above. Levels with weight 0 are left out of the soft QP.
+        solver: Back-end name (default ``DEFAULT_SOLVER``, the compiled dual active set) or a back-end.
+        epsilon: Regularization ε on ‖q̈‖², relative to each level's scale (module docstring); > 0.
+        rank_tol: Relative threshold of a level's rank: QR pivots above ``rank_tol · μ_k`` count.
+        **settings: Back-end settings (e.g. ``fallback``, ``eps_abs``).
+
+    Raises:
+        InvalidParameterError: an empty stack, a level without tasks or inequality terms, the same task
+            (or name) twice, a task for a different robot size, an unknown mode, bad weights or tolerances.
+        UnknownSolverError: a back-end name that is not available (raised here, not at the first step).
+    """
+
+    def __init__(self, robot, levels: Sequence, *, hard: Iterable[InequalityTerm] = (), mode: str = "strict",
+                 level_weights: Sequence[float] | None = None, solver: str | QPBackend = DEFAULT_SOLVER,
+                 epsilon: float = 1e-6, rank_tol: float = 1e-6, **settings):
+        levels = list(levels) if not isinstance(levels, (Task, InequalityTerm, Level)) else [levels]
+        if not levels:
+            raise InvalidParameterError("a task stack needs at least one level, got none")
+        self.robot = robot
+        self.nv = robot.nv
+        self.levels = [as_level(item, k + 1) for k, item in enumerate(levels)]
+        for lvl in self.levels:
+            if not lvl.tasks and not lvl.inequalities:
+                raise InvalidParameterError(f"{lvl.name} has no tasks and no inequality terms")
+        self.hard = list(hard)
+        for h in self.hard:
+            if not isinstance(h, InequalityTerm):
+                raise InvalidParameterError(f"hard constraints must be inequality terms, got {h!r}")
+        self._check_terms(robot)
+        self.mode = self._check_mode(mode)
+        n_levels = len(self.levels)
+        if level_weights is None:
+            level_weights = [1e-3 ** k for k in range(n_levels)]
+        level_weights = list(level_weights)
+        if len(level_weights) != n_levels:
+            raise InvalidParameterError(f"got {len(level_weights)} level weights for {n_levels} levels")
+        self.level_weights = [as_scalar(f"level_weights[{k}]", w, minimum=0.0) for k, w in enumerate(level_weights)]
+        self.epsilon = as_scalar("epsilon", epsilon, minimum=0.0, strict=True)
+        self.rank_tol = as_scalar("rank_tol", rank_tol, minimum=0.0, strict=True)
+        check_solver(solver)
+        make_backend(solver, **settings)  # bad settings fail here, not at the first step
+        self._solver_spec = solver
+        self._settings = settings
+        self._backends: dict[object, QPBackend] = {}
+        self.statistics = StackStatistics()
+        self._B: np.ndarray | None = None  # weighted task rows of every level, laid out by _plan
+
+    def _check_terms(self, robot) -> None:
+        everything = [t for lvl in self.levels for t in lvl.tasks + lvl.inequalities] + self.hard
+        seen_ids: set[int] = set()
+        seen_names: set[str] = set()
+        for t in everything:
+            if id(t) in seen_ids or t.name in seen_names:
+                raise InvalidParameterError(f"task {t.name!r} appears twice in the stack; each task may appear once")
+            seen_ids.add(id(t))
+            seen_names.add(t.name)
+            if t.nv != robot.nv:
+                raise InvalidParameterError(f"{t.name!r} has nv={t.nv}, robot {robot.name!r} has nv={robot.nv}")
+
+    @staticmethod
+    def _check_mode(mode: str) -> str:
+        if mode not in MODES:
+            raise InvalidParameterError(f"unknown mode {mode!r}; valid modes: {', '.join(MODES)}")
+        return mode
+
+    def _backend(self, key) -> QPBackend:
+        b = self._backends.get(key)
+        if b is None:
+            b = self._backends[key] = make_backend(self._solver_spec, **self._settings)
+        return b
+
+    def reset_solvers(self) -> None:
+        """Forget the back-ends' warm starts, so that the next solves do not depend on earlier ones."""
+        self._backends.clear()
+
+    def reset_statistics(self) -> None:
+        """Zero :attr:`statistics`."""
+        self.statistics = StackStatistics()
+
+    @property
+    def tasks(self) -> list[Task]:
+        """Every equality task, level by level."""
+        return [t for lvl in self.levels for t in lvl.tasks]
+
+    # ------------------------------------------------------------------ step
+    def step(self, q, v, mode: str | None = None) -> StackOutput:
+        """Update kinematics at the measured (q (rad), v (rad/s)) once and solve the stack."""
+        kin = self.robot.kinematics
+        kin.update(q, v)
+        return self.solve(kin, mode)
+
+    def solve(self, kin: Kinematics, mode: str | None = None, *, term_cache: dict | None = None) -> StackOutput:
+        """Solve at already-updated kinematics (lets a caller share one update between stacks).
+
+        Args:
+            kin: Kinematics updated at the current state.
+            mode: ``"strict"`` or ``"soft"``; default the stack's mode.
+            term_cache: Optional dict shared by several stacks solved at the *same* state with the
+                *same* references (a blend between phases): each term's output is computed once and
+                reused (keyed by the term object's id).
+        """
+        mode = self.mode if mode is None else self._check_mode(mode)
+        self.statistics.steps += 1
+        cache = {} if term_cache is None else term_cache
+
+        def computed(term_object):
+            out = cache.get(id(term_object))
+            if out is None:
+                out = cache[id(term_object)] = term_object.compute(kin)
+            return out
+
+        terms: dict[str, LeastSquaresTerm] = {}
+        ineqs: dict[str, LinearInequality] = {}
+        terms_by_level = []
+        for lvl in self.levels:
+            lvl_terms = []
+            for task in lvl.tasks:
+                term = terms[task.name] = computed(task)
+                lvl_terms.append(term)
+            terms_by_level.append(lvl_terms)
+        if not self._fill_rows(terms_by_level):  # a task changed its row count: lay the buffer out again
+            self._plan(terms_by_level)
+            self._fill_rows(terms_by_level)
+        own = [self._own_rows(lvl, computed, ineqs) for lvl in self.levels]
+        hard, box = self._hard_rows(computed, ineqs)
+        if not K.inequality_rows_finite(hard.C, hard.lower, hard.upper):
+            # Safety rows are unknown: nothing can be trusted, every level reports it.
+            nan = SolveStatus.NON_FINITE_INPUT
+            reports = [LevelReport(lvl.name, nan, math.nan, 0.0, math.nan, 0) for lvl in self.levels]
+            return StackOutput(np.zeros(self.nv), nan, reports, terms, ineqs, mode)
+        finite = [rows_ok and ineq_ok for rows_ok, ineq_ok in
+                  zip(K.level_rows_finite(self._B, self._r, self._level_starts, self._level_stops).tolist(),
+                      [o[2] for o in own])]
+        problem = self._strict_problem(own, hard, finite) if mode == "strict" else \
+            self._soft_problem(own, hard, finite)
+        state, report, statuses, methods, fallbacks = self._run(problem, mode)
+        x, box_violation, rounding = self._project(state.x_hat, box)
+        return self._output(x, box_violation, rounding, report, statuses, methods, fallbacks, problem, finite, terms,
+                            ineqs, mode)
+
+    # ----------------------------------------------------------- the rows of a step
+    def _plan(self, terms_by_level) -> None:
+        """Lay out every level's weighted task rows in one buffer (level k: rows ``_slices[k]``)."""
+        sizes = [[t.A.shape[0] for t in lvl_terms] for lvl_terms in terms_by_level]
+        m_total = sum(map(sum, sizes))
+        self._B = np.zeros((m_total, self.nv))
+        self._r = np.zeros(m_total)
+        self._slices, self._task_slices = [], []
+        start = 0
+        for lvl_sizes in sizes:
+            lvl_start = start
+            task_slices = []
+            for m in lvl_sizes:
+                task_slices.append(slice(start, start + m))
+                start += m
+            self._slices.append(slice(lvl_start, start))
+            self._task_slices.append(task_slices)
+        self._level_starts = np.array([sl.start for sl in self._slices], dtype=np.int64)
+        self._level_stops = np.array([sl.stop for sl in self._slices], dtype=np.int64)
+        # Soft mode's row weights: √w_k on every row of level k.
+        self._sqrt_level_weight = np.concatenate(
+            [np.full(sl.stop - sl.start, math.sqrt(w)) for sl, w in zip(self._slices, self.level_weights)]) \
+            if m_total else np.zeros(0)
+
+    def _fill_rows(self, terms_by_level) -> bool:
+        """Write the weighted rows √w_i L_i A_i, √w_i L_i b_i in place; False if the layout does not fit."""
+        if self._B is None:
+            return False
+        B, r_all = self._B, self._r
+        for lvl, lvl_terms, slices in zip(self.levels, terms_by_level, self._task_slices):
+            for w, term, sl in zip(lvl.weights, lvl_terms, slices):
+                if term.A.shape[0] != sl.stop - sl.start:
+                    return False
+                if is_identity_weight(term.sqrt_W):
+                    B[sl] = term.A
+                    r_all[sl] = term.b
+                else:
+                    np.matmul(term.sqrt_W, term.A, out=B[sl])
+                    np.matmul(term.sqrt_W, term.b, out=r_all[sl])
+                if w != 1.0:
+                    sw = math.sqrt(w)
+                    B[sl] *= sw
+                    r_all[sl] *= sw
+        return True
+
+    def _own_rows(self, lvl: Level, computed, ineqs) -> tuple[np.ndarray, np.ndarray, bool]:
+        """A level's inequality rows as one-sided rows ``G x ≤ h`` and whether they are finite."""
+        Gs, hs, finite = [], [], True
+        for term in lvl.inequalities:
+            rowset = ineqs[term.name] = computed(term)
+            G, h, ok = K.one_sided_rows(rowset.C, rowset.lower, rowset.upper, INF)
+            finite &= ok  # checked before the split: a NaN bound would drop its row silently
+            Gs.append(G)
+            hs.append(h)
+        if not Gs:
+            return np.zeros((0, self.nv)), _EMPTY, finite
+        if len(Gs) == 1:
+            return Gs[0], hs[0], finite
+        return np.vstack(Gs), np.concatenate(hs), finite
+
+    def _hard_rows(self, computed, ineqs) -> tuple[K.HardRows, tuple[np.ndarray, np.ndarray, int] | None]:
+        """The hard rows stacked, and the intersection of the box terms (for the final projection)."""
+        rowsets = []
+        box = None
+        for term in self.hard:
+            rowset = ineqs[term.name] = computed(term)
+            rowsets.append(rowset)
+            if term.is_box:
+                box = (rowset.lower, rowset.upper, 1) if box is None else \
+                    (np.maximum(box[0], rowset.lower), np.minimum(box[1], rowset.upper), box[2] + 1)
+        if not rowsets:
+            return K.HardRows(np.zeros((0, self.nv)), _EMPTY, _EMPTY), None
+        if len(rowsets) == 1:
+            rs = rowsets[0]
+            return K.HardRows(np.ascontiguousarray(rs.C, dtype=float), rs.lower, rs.upper), box
+        return K.HardRows(np.vstack([h.C for h in rowsets]), np.concatenate([h.lower for h in rowsets]),
+                          np.concatenate([h.upper for h in rowsets])), box
+
+    def _strict_problem(self, own, hard, finite) -> _Problem:
+        sizes = np.array([o[0].shape[0] for o in own], dtype=np.int64)
+        stops = np.cumsum(sizes)
+        starts = stops - sizes
+        G = np.vstack([o[0] for o in own]) if len(own) > 1 else own[0][0]
+        h = np.concatenate([o[1] for o in own]) if len(own) > 1 else own[0][1]
+        tasks = K.TaskRows(self._B, self._r, self._level_starts, self._level_stops)
+        has_tasks = (self._level_stops - self._level_starts) > 0
+        entry = np.where(has_tasks & (sizes > 0), K.SLACK, K.HARD).astype(np.int64)
+        locks = np.ones(len(own), dtype=np.bool_)
+        locks[-1] = False
+        own_level = np.repeat(np.arange(len(own)), sizes)
+        return _Problem(tasks, K.OwnRows(np.ascontiguousarray(G), h, np.ones(h.shape[0]), starts, stops), hard,
+                        np.array(finite, dtype=np.bool_), entry, locks, own_level)
+
+    def _soft_problem(self, own, hard, finite) -> _Problem:
+        """The soft QP as one level: rows √w_k (task rows of level k); own rows with slack weight w_k."""
+        keep = [ok and w > 0.0 for ok, w in zip(finite, self.level_weights)]
+        B = self._B * self._sqrt_level_weight[:, None]
+        r = self._r * self._sqrt_level_weight
+        for sl, ok in zip(self._slices, finite):
+            if not ok:  # a non-finite level is left out; the others are solved
+                B[sl] = 0.0
+                r[sl] = 0.0
+        parts = [(o[0], o[1], w, k) for k, (o, w, ok) in enumerate(zip(own, self.level_weights, keep))
+                 if ok and o[0].shape[0]]
+        if parts:
+            G = np.vstack([p[0] for p in parts])
+            h = np.concatenate([p[1] for p in parts])
+            w = np.concatenate([np.full(p[0].shape[0], p[2]) for p in parts])
+            own_level = np.concatenate([np.full(p[0].shape[0], p[3]) for p in parts])
+        else:
+            G, h, w, own_level = np.zeros((0, self.nv)), _EMPTY, _EMPTY, np.zeros(0, dtype=np.int64)
+        m, ms = B.shape[0], G.shape[0]
+        tasks = K.TaskRows(B, r, np.zeros(1, dtype=np.int64), np.full(1, m, dtype=np.int64))
+        own_rows = K.OwnRows(G, h, w, np.zeros(1, dtype=np.int64), np.full(1, ms, dtype=np.int64))
+        entry = np.full(1, K.SLACK if ms else K.HARD, dtype=np.int64)
+        return _Problem(tasks, own_rows, hard, np.ones(1, dtype=np.bool_), entry, np.zeros(1, dtype=np.bool_),
+                        own_level)
+
+    # ----------------------------------------------------------- the level loop
+    def _run(self, problem: _Problem, mode: str):
+        """Levels through the compiled step; a level it cannot settle goes to its back-end's methods."""
+        n_levels = problem.entry.shape[0]
+        backends = [self._backend(k if mode == "strict" else "soft") for k in range(n_levels)]
+        compiled = all(isinstance(b, DualActiveSetBackend) for b in backends)
+        settings = K.Settings(self.epsilon, self.rank_tol, INF, backends[0].max_iter if compiled else 0, compiled)
+        state = K.State(np.zeros(self.nv), np.eye(self.nv), np.zeros((0, self.nv)), _EMPTY, False)
+        report = K.new_report(n_levels, problem.own.G.shape[0])
+        statuses = [SolveStatus.OPTIMAL] * n_levels
+        methods = [""] * n_levels
+        fallbacks = [0] * n_levels
+        k, stage = 0, int(problem.entry[0])
+        while True:
+            k, stage, state = K.run_levels(problem.tasks, problem.own, problem.hard, state, problem.finite,
+                                           problem.entry, problem.locks, k, stage, settings, report)
+            if k == n_levels:
+                break
+            res, state = self._external(problem, state, k, stage, backends[k], compiled, settings, report)
+            if res is None:  # the stage's rows cannot hold as hard rows: its slack decides
+                stage = K.SLACK
+                continue
+            statuses[k], methods[k], fallbacks[k] = res.status, res.method, res.fallbacks
+            k += 1
+            if k == n_levels:
+                break
+            stage = int(problem.entry[k])
+        for j in range(n_levels):
+            if report.code[j] == K.SKIPPED:
+                statuses[j], methods[j] = SolveStatus.NON_FINITE_INPUT, "none"
+            elif not methods[j]:
+                methods[j] = _METHODS[int(report.method[j])]
+            self.statistics.fallbacks += fallbacks[j]
+            if statuses[j] not in (SolveStatus.OPTIMAL, SolveStatus.NON_FINITE_INPUT):
+                self.statistics.failures += 1
+        return state, report, statuses, methods, fallbacks
+
+    def _external(self, problem: _Problem, state, k: int, stage: int, backend: QPBackend, compiled: bool, settings,
+                  report) -> tuple[QPResult | None, K.State]:
+        """Level k's stage through ``backend.solve`` (after the compiled method, if that one failed).
+
+        Returns ``(result, state)``: the result that settled (or failed to settle) the level, and the state
+        after it; ``(None, state)`` when a hard-first stage of a level with own rows is infeasible.
+        """
+        self.statistics.external_solves += 1
+        own = problem.own
+        has_own = own.stops[k] > own.starts[k]
+        H, g, rows, lo, hi, feasible = K.level_qp(problem.tasks, own, problem.hard, state, k, stage, settings)
+        if not feasible:
+            if stage == K.HARD and has_own:
+                return None, state
+            return QPResult(np.zeros(g.shape[0]), SolveStatus.INFEASIBLE, 0,
+                            "a row the levels above made constant cannot hold", method="none"), state
+        start = 1 if compiled else 0
+        res = backend.solve(H, g, None, None, rows, lo, hi, validate=False, start=start)
+        if res.ok:
+            method = K.M_CLOSED if res.method == "closed_form" else K.M_EXTERNAL
+            applied, new_state = K.finish_level(problem.tasks, own, problem.hard, state, k, stage, res.x, res.duals,
+                                                problem.locks[k], method, settings, report)
+            if applied:
+                return res, new_state
+            res = res._replace(status=SolveStatus.UNCERTIFIED, message=res.message + "; fails the level's certificate")
+        if stage == K.HARD and has_own:
+            return None, state  # no method settled the hard-first QP: the slack QP decides
+        return res, state
+
+    # ----------------------------------------------------------- the output
+    @staticmethod
+    def _project(x: np.ndarray, box) -> tuple[np.ndarray, float, bool]:
+        """q̈ projected onto the hard box rows, the largest violation that removed (rad/s²), and whether
+        every component's violation is within the certificate's tolerance (relative to ``|q̈_i| + |bound| + 1``,
+        as the certificate measures a row)."""
+        if box is None:
+            return x, 0.0, True
+        lo, hi, n_box = box
+        clipped = np.minimum(np.maximum(x, lo), hi)
+        if n_box > 1:  # two box terms may not intersect: leave those joints as solved
+            clipped = np.where(lo <= hi, clipped, x)
+        moved = np.abs(clipped - x)
+        if not x.size or not moved.any():
+            return clipped, 0.0, True
+        size = np.abs(x) + np.abs(clipped) + 1.0
+        return clipped, float(moved.max()), bool(np.all(moved <= TOLERANCE * size))
+
+    def _output(self, x, box_violation, rounding, report, statuses, methods, fallbacks, problem, finite, terms, ineqs,
+                mode) -> StackOutput:
+        B, r_all = self._B, self._r
+        if not all(finite):
+            for sl, ok in zip(self._slices, finite):
+                if not ok:
+                    B[sl] = 0.0
+                    r_all[sl] = 0.0
+        sq = K.level_squared_residuals(B, r_all, x, self._level_starts, self._level_stops).tolist()
+        slack = np.zeros(len(self.levels))
+        if report.slack.size:
+            np.maximum.at(slack, problem.own_level, report.slack)
+        reports = []
+        for k, lvl in enumerate(self.levels):
+            sq_k = sq[k] if finite[k] else math.nan
+            j = k if mode == "strict" else 0
+            free = int(report.free[j]) if mode == "strict" else self.nv
+            reports.append(LevelReport(lvl.name, statuses[j], math.sqrt(sq_k), float(slack[k]), 0.5 * sq_k, free,
+                                       methods[j], fallbacks[j]))
+        if mode == "soft":
+            reports = [rep._replace(status=SolveStatus.NON_FINITE_INPUT, method="none")
+                       if not finite[k] else rep for k, rep in enumerate(reports)]
+        status = next((lvl.status for lvl in reports if lvl.status is not SolveStatus.OPTIMAL), SolveStatus.OPTIMAL)
+        if status is SolveStatus.OPTIMAL and not rounding:
+            status = SolveStatus.UNCERTIFIED  # the projection removed more than rounding
+        return StackOutput(x, status, reports, terms, ineqs, mode, box_violation)
