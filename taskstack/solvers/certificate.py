@@ -17,8 +17,9 @@ made of, so the test means the same for a task weighted 1e-3 and 1e7:
   is nearer to (the last term is the row's size at ``‖x‖ = 1``, a floor for
   rows evaluated near 0);
 * stationarity: ``‖H x + g + Cᵀz‖∞ / S`` with S the largest sum of magnitudes
-  ``Σ_j |H_ij x_j| + |g_i| + Σ_k |C_ki z_k|`` over the components (floored at
-  ``1e-12 (‖H‖max + ‖g‖∞)``);
+  ``Σ_j |H_ij x_j| + |g_i| + Σ_k |C_ki z_k|`` over the components, and at least
+  the normwise size ``‖H‖max ‖x‖₁ + ‖g‖∞`` (the residual a backward-stable
+  solve leaves is of that size, whatever the components);
 * complementarity: ``max_i w_i · gap_i / size_i``: the distance of row i from
   the side its multiplier claims (relative as in the primal test), weighted by
   that multiplier's share ``w_i = |z_i| ‖C_i‖∞ / S`` of the stationarity sum —
@@ -203,7 +204,10 @@ def _hessian_terms(H, g, x):
         grad[i] = s
         mag[i] = a
         gmax = max(gmax, abs(g[i]))
-    return grad, mag, 1e-12 * (hmax + gmax)
+    xsum = 0.0
+    for i in range(n):
+        xsum += abs(x[i])
+    return grad, mag, hmax * xsum + gmax
 
 
 def certify(H, g, C, lower, upper, x, duals, big: float = 1e20) -> Certificate:

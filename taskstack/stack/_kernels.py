@@ -273,9 +273,11 @@ def _stage_rows(hard, own_G, own_h, own_c, state, stage, big, n):
 
 
 class _Stage(NamedTuple):
-    """One stage's QP: factor L (H = L Lᵀ), unconstrained minimizer y0, H and g, rows, and whether every
-    constant row holds."""
+    """One stage's QP: the least-squares objective ``½‖F z − f‖² + ½‖σ‖²``, its factor L (H = L Lᵀ),
+    unconstrained minimizer y0, H and g, the rows, and whether every constant row holds."""
 
+    F: np.ndarray
+    f: np.ndarray
     L: np.ndarray
     y0: np.ndarray
     H: np.ndarray
@@ -304,7 +306,7 @@ def _pose_stage(F, f, hard, own_G, own_h, own_c, state, stage, big):
     for i in range(nz, n):
         L[i, i] = 1.0
         H[i, i] = 1.0
-    for i in range(nz):  # H = FᵀF, g = −Fᵀf (the other back-ends and the certificate take them)
+    for i in range(nz):  # H = FᵀF, g = −Fᵀf (for the other back-ends)
         for j in range(i, nz):
             s = 0.0
             for k in range(F.shape[0]):
@@ -316,32 +318,59 @@ def _pose_stage(F, f, hard, own_G, own_h, own_c, state, stage, big):
             s += F[k, i] * f[k]
         g[i] = -s
     rows, lo, hi, feasible = _stage_rows(hard, own_G, own_h, own_c, state, stage, big, n)
-    return _Stage(L, y0, H, g, rows, lo, hi, feasible, ok)
+    return _Stage(F, f, L, y0, H, g, rows, lo, hi, feasible, ok)
 
 
 @njit(cache=True, nogil=True)
 def certified(stage_qp, y, duals, big):
-    """True if ``y`` with ``duals`` passes the KKT certificate of the stage's QP (≤ TOLERANCE)."""
-    H, g = stage_qp.H, stage_qp.g
-    n = H.shape[0]
+    """True if ``y`` with ``duals`` passes the KKT certificate of the stage's QP.
+
+    The gradient is taken in the least-squares form, ``Fᵀ(F z − f)`` and σ, measured against the larger of
+    the magnitudes of its terms ``|F|ᵀ(|F||z| + |f|)`` and the normwise size ``‖F‖(‖F‖‖y‖₁ + ‖f‖∞)`` that
+    a backward-stable solve leaves (a level the levels above determine, ``F ≈ [0; √ε I]`` with large
+    targets in the vanished rows, has a gradient of that rounding size).
+    """
+    F, f = stage_qp.F, stage_qp.f
+    p, nz = F.shape
+    n = y.shape[0]
     grad = np.zeros(n)
     mag = np.zeros(n)
-    hmax = 0.0
-    gmax = 0.0
-    for i in range(n):
-        s = g[i]
-        a = abs(g[i])
-        for j in range(n):
-            t = H[i, j] * y[j]
+    res = np.zeros(p)
+    res_mag = np.zeros(p)
+    for k in range(p):
+        s = -f[k]
+        a = abs(f[k])
+        for j in range(nz):
+            t = F[k, j] * y[j]
             s += t
             a += abs(t)
-            hmax = max(hmax, abs(H[i, j]))
-        grad[i] = s
-        mag[i] = a
-        gmax = max(gmax, abs(g[i]))
-    p, st, c = kkt_residuals(grad, mag, 1e-12 * (hmax + gmax), stage_qp.rows, stage_qp.lo, stage_qp.hi, y, duals, big)
+        res[k] = s
+        res_mag[k] = a
+    fmax = 0.0
+    for j in range(nz):
+        s = 0.0
+        a = 0.0
+        for k in range(p):
+            s += F[k, j] * res[k]
+            a += abs(F[k, j]) * res_mag[k]
+            fmax = max(fmax, abs(F[k, j]))
+        grad[j] = s
+        mag[j] = a
+    for j in range(nz, n):
+        grad[j] = y[j]
+        mag[j] = abs(y[j])
+    # Normwise floor: a backward-stable solve leaves a gradient of u·‖F‖(‖F‖‖y‖ + ‖f‖), whatever the
+    # components (rows of F that vanish still carry their targets into the rounding).
+    ysum = 0.0
+    for j in range(n):
+        ysum += abs(y[j])
+    fvec = 0.0
+    for k in range(p):
+        fvec = max(fvec, abs(f[k]))
+    floor = max(fmax, 1.0 if n > nz else 0.0) * (fmax * ysum + fvec)
+    pr, st, c = kkt_residuals(grad, mag, floor, stage_qp.rows, stage_qp.lo, stage_qp.hi, y, duals, big)
     tol = dual_tolerance(stage_qp.L)
-    return p <= TOLERANCE and st <= tol and c <= tol
+    return pr <= TOLERANCE and st <= tol and c <= tol
 
 
 @njit(cache=True, nogil=True)

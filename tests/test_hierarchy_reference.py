@@ -1,0 +1,309 @@
+"""The strict hierarchy against an independent reference, over hundreds of seeded random stacks.
+
+The stack (nullspace parametrization, compiled dual active set, certificate)
+is checked against :func:`taskstack.reference.reference_solve`: explicit locks
+and one generic QP per level in x itself, solved by DAQP (an independent
+implementation; the stack's levels are settled by its own compiled dual
+active set, which the test checks) — a different method and a different
+solver for the same problem as posed (eq. 1.9 with ε
+relative to each level's scale). Random stacks mix task-point, pose,
+orientation and posture tasks on several robots, with task weights from 1e-3
+to 1e7, rank-deficient rows (more rows than DoF, duplicated levels, levels
+fully determined by the levels above), hard joint bounds tight enough to
+saturate many joints at once, and inequality rows inside levels.
+
+What must hold on every case:
+
+* every level is ``optimal`` (certified) and its residual equals the
+  reference's to 1e-6 relative (to the level's target norm ‖r_k‖);
+* the hard bounds hold at the returned q̈ (exactly: the box projection only
+  removes rounding, and the reported pre-projection violation is within the
+  certificate's tolerance);
+* scaling any level's weights by 1e-3 … 1e6 changes nothing above it, and —
+  for a level without inequality rows — not its own q̈ either (the level's QP
+  is normalized to its own scale).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import taskstack as ts
+from taskstack.reference import reference_solve
+from _support import FixedRows, FixedTask
+
+
+ROBOTS = ["panda", "ur5", "xarm7", "kinova"]
+CASES_PER_ROBOT = 60
+#: Frames with links of different depth in each chain, for task points.
+FRAMES = {
+    "panda": ["panda_hand_tcp", "panda_link4", "panda_link6", "panda_link3"],
+    "ur5": ["tool0", "forearm_link", "wrist_2_link", "upper_arm_link"],
+    "xarm7": ["link_eef", "link4", "link6", "link3"],
+    "kinova": ["j2s6s200_end_effector", "j2s6s200_link_4", "j2s6s200_link_5", "j2s6s200_link_3"],
+}
+
+
+@pytest.fixture(scope="module")
+def robots():
+    return {name: ts.load_robot(name) for name in ROBOTS}
+
+
+def random_configuration(robot, rng):
+    """A configuration drawn from ``rng`` (pinocchio's own generator is not seeded): a tangent step of up to
+    ±π from the neutral one, bounded joints clipped inside their limits."""
+    model = robot.model
+    q = pin.integrate(model, pin.neutral(model), rng.uniform(-np.pi, np.pi, robot.nv))
+    lo, hi = model.lowerPositionLimit, model.upperPositionLimit
+    bounded = np.isfinite(lo) & np.isfinite(hi) & (hi - lo < 1e3)
+    q[bounded] = np.clip(q[bounded], lo[bounded] + 1e-3, hi[bounded] - 1e-3)
+    return pin.normalize(model, q)
+
+
+def random_state(robot, rng):
+    return random_configuration(robot, rng), rng.uniform(-1.0, 1.0, robot.nv)
+
+
+def random_target(rng):
+    return rng.uniform([-0.8, -0.8, -0.2], [0.8, 0.8, 1.2])
+
+
+def random_task(robot, rng, name):
+    frame = FRAMES[robot.name][rng.integers(len(FRAMES[robot.name]))]
+    kind = rng.choice(["position", "pose", "orientation", "posture", "plane"])
+    kp = 10.0 ** rng.uniform(0, 3)
+    if kind == "position":
+        return ts.PositionTask(robot, frame, random_target(rng), point=rng.uniform(-0.1, 0.1, 3), kp=kp, name=name)
+    if kind == "pose":
+        R = pin.exp3(rng.uniform(-np.pi, np.pi, 3))
+        return ts.PoseTask(robot, frame, pin.SE3(R, random_target(rng)), length=rng.uniform(0.05, 0.3), kp=kp, name=name)
+    if kind == "orientation":
+        return ts.OrientationTask(robot, frame, pin.exp3(rng.uniform(-np.pi, np.pi, 3)), kp=kp, name=name)
+    if kind == "plane":
+        return ts.PlaneTask(robot, frame, random_target(rng), normal=rng.standard_normal(3), kp=kp, name=name)
+    return ts.PostureTask(robot, random_configuration(robot, rng), kp=kp, name=name)
+
+
+def random_stack(robot, rng):
+    """2–4 levels of 1–2 random tasks with weights 1e-3…1e7; sometimes a duplicated level, a level the ones
+    above determine, joint bounds tight enough to saturate several joints."""
+    n_levels = int(rng.integers(2, 5))
+    levels, count = [], 0
+    for _ in range(n_levels):
+        tasks = [random_task(robot, rng, f"t{count + i}") for i in range(int(rng.integers(1, 3)))]
+        count += len(tasks)
+        levels.append(ts.Level(tasks, weights=list(10.0 ** rng.uniform(-3, 7, len(tasks)))))
+    special = rng.choice(["none", "duplicate", "determined"])
+    if special != "none":
+        # A lower level repeating a task of level 1 (same frame, target, gains): "duplicate" keeps nothing
+        # new to do; "determined" adds it below a pose task that already used its directions.
+        src = levels[0].tasks[0]
+        copy = ts.PositionTask(robot, FRAMES[robot.name][0], random_target(rng), kp=5.0, name=f"t{count}")
+        if special == "duplicate" and type(src) is ts.PositionTask:
+            copy = ts.PositionTask(robot, src.frame, src._ref_pos[0], point=src.points[0], kp=src.kp[0, 0, 0],
+                                   name=f"t{count}")
+        levels.append(ts.Level([copy], weights=[10.0 ** rng.uniform(-3, 7)]))
+    a_max = 10.0 ** rng.uniform(0.0, 1.5)  # 1 to 30 rad/s²: low limits saturate many joints at once
+    bounds = ts.JointBounds(robot, 10.0 ** rng.uniform(-3, -1), acceleration_limit=a_max)
+    return ts.TaskStack(robot, levels, hard=[bounds])
+
+
+def assert_matches_reference(stack, out, kin, context):
+    ref = reference_solve(stack, kin)
+    assert out.ok, f"{context}: {[(lvl.status.value, lvl.method) for lvl in out.levels]}"
+    assert all(lvl.method != "daqp" for lvl in out.levels), f"{context}: the reference's solver settled a level"
+    for k, (lvl, res_ref) in enumerate(zip(out.levels, ref.residuals)):
+        scale = max(1.0, float(np.linalg.norm(np.concatenate([t.compute(kin).b for t in stack.levels[k].tasks])))
+                    * max(np.sqrt(w) for w in stack.levels[k].weights)) if stack.levels[k].tasks else 1.0
+        assert abs(lvl.residual - res_ref) <= 1e-6 * scale, (
+            f"{context}, level {k + 1}: residual {lvl.residual:.9g}, reference {res_ref:.9g} (scale {scale:.3g})")
+    rows = stack.hard[0].compute(kin)
+    assert np.all(out.qdd >= rows.lower) and np.all(out.qdd <= rows.upper), context
+    return ref
+
+
+@pytest.mark.parametrize("robot_name", ROBOTS)
+def test_random_stacks_equal_the_independent_reference(robots, robot_name):
+    """60 random stacks per robot (240 in all): certified optimal, each level's residual equal to the
+    explicit-lock reference's, the hard bounds held; the saturated and weighted cases are really there."""
+    robot = robots[robot_name]
+    rng = np.random.default_rng(1000 + ROBOTS.index(robot_name))
+    saturated = 0
+    for case in range(CASES_PER_ROBOT):
+        stack = random_stack(robot, rng)
+        q, v = random_state(robot, rng)
+        out = stack.step(q, v)
+        assert_matches_reference(stack, out, robot.kinematics, f"{robot_name} case {case}")
+        rows = stack.hard[0].compute(robot.kinematics)
+        saturated = max(saturated, int(np.sum(np.isclose(out.qdd, rows.lower) | np.isclose(out.qdd, rows.upper))))
+    assert saturated >= 3, "no case saturated several joint bounds at once"
+
+
+@pytest.mark.parametrize("robot_name", ["panda", "ur5"])
+def test_scaling_a_levels_weights_changes_nothing_above_it_nor_its_own_solution(robots, robot_name):
+    """Level k's weights × α (α from 1e-3 to 1e6): every level above keeps its residual (1e-9 relative); a
+    level without inequality rows keeps its own q̈ too (its QP is normalized to its own scale)."""
+    robot = robots[robot_name]
+    rng = np.random.default_rng(77)
+    for case in range(15):
+        stack = random_stack(robot, rng)
+        q, v = random_state(robot, rng)
+        base = stack.step(q, v)
+        assert base.ok
+        k = int(rng.integers(len(stack.levels)))
+        original = list(stack.levels[k].weights)
+        for alpha in (1e-3, 1e3, 1e6):
+            stack.levels[k].weights = [alpha * w for w in original]
+            scaled = stack.step(q, v)
+            assert scaled.ok
+            for j in range(k):
+                assert scaled.levels[j].residual == pytest.approx(base.levels[j].residual, rel=1e-9, abs=1e-12)
+            np.testing.assert_allclose(scaled.qdd, base.qdd, rtol=1e-7, atol=1e-7 * max(1.0, np.abs(base.qdd).max()),
+                                       err_msg=f"{robot_name} case {case}: level {k + 1} × {alpha}")
+        stack.levels[k].weights = original
+
+
+# --------------------------------------------------------------------------- synthetic stacks with inequality rows
+class FakeRobot:
+    def __init__(self, nv):
+        self.nv, self.name, self.kinematics = nv, f"fake{nv}", None
+
+
+def synthetic_stack(rng, nv):
+    """Random task rows (weights 1e-3…1e7, some levels rank-deficient), inequality rows inside some levels
+    (some levels without tasks), and hard two-sided rows."""
+    levels, count = [], 0
+    for _ in range(int(rng.integers(2, 5))):
+        tasks, ineqs = [], []
+        if rng.random() < 0.8:
+            m = int(rng.integers(1, nv + 2))
+            rank = int(rng.integers(1, min(m, nv) + 1))
+            A = rng.standard_normal((m, rank)) @ rng.standard_normal((rank, nv))
+            tasks.append(FixedTask(A, rng.standard_normal(m), name=f"t{count}"))
+        if rng.random() < 0.5 or not tasks:
+            ms = int(rng.integers(1, 4))
+            ineqs.append(FixedRows(rng.standard_normal((ms, nv)), np.full(ms, -np.inf), rng.standard_normal(ms),
+                                   name=f"g{count}"))
+        count += 1
+        levels.append(ts.Level(tasks, weights=list(10.0 ** rng.uniform(-3, 7, len(tasks))), inequalities=ineqs))
+    C = rng.standard_normal((int(rng.integers(0, nv)), nv))
+    mid = rng.standard_normal(C.shape[0])
+    hard = [FixedRows(C, mid - 3.0, mid + 3.0, name="hard")] if C.shape[0] else []
+    box = 10.0 ** rng.uniform(-1, 1)
+    hard.append(FixedRows(np.eye(nv), np.full(nv, -box), np.full(nv, box), name="box"))
+    return ts.TaskStack(FakeRobot(nv), levels, hard=hard)
+
+
+def test_synthetic_stacks_with_inequality_levels_equal_the_reference():
+    """300 random synthetic stacks (nv 3–9) with inequality rows in levels: each level's residual and slack
+    equal the reference's; a level without tasks whose rows can hold has zero slack."""
+    rng = np.random.default_rng(4242)
+    for case in range(300):
+        nv = int(rng.integers(3, 10))
+        stack = synthetic_stack(rng, nv)
+        out = stack.solve(None)
+        ref = reference_solve(stack, None)
+        assert out.ok, f"case {case}: {[(lvl.status.value, lvl.method) for lvl in out.levels]}"
+        for k, lvl in enumerate(out.levels):
+            r = np.concatenate([t.b * np.sqrt(w) for t, w in zip(stack.levels[k].tasks, stack.levels[k].weights)]
+                               or [np.zeros(1)])
+            scale = max(1.0, float(np.linalg.norm(r)))
+            assert abs(lvl.residual - ref.residuals[k]) <= 1e-6 * scale, f"case {case} level {k + 1}"
+            assert abs(lvl.slack - ref.slacks[k]) <= 1e-6 * max(1.0, ref.slacks[k]), f"case {case} level {k + 1}"
+
+
+# --------------------------------------------------------------------------- the cases that broke the promise
+def test_recorded_ill_conditioned_level_qp_is_solved_and_certified():
+    """The recorded level QP (8 variables, 15 rows, eig(H) 1e-6…8e3, x = 0 feasible): the default back-end
+    used to report ``optimal`` at a point violating a row by 2.49; daqp and quadprog call it infeasible.
+    Now: certified optimal, every row held, an objective no worse than the feasible x = 0, and the same
+    objective as the reference interior-point solver (to 1e-6 of the objective's scale)."""
+    from pathlib import Path
+
+    import qpsolvers
+
+    data = np.load(Path(__file__).parent / "data" / "ill_conditioned_level_qp.npz")
+    H, g, C, lo, hi = (data[k] for k in ("H", "g", "C", "l", "u"))
+    result = ts.make_backend().solve(H, g, None, None, C, lo, hi)
+    assert result.status is ts.SolveStatus.OPTIMAL and result.certificate.ok
+    x = result.x
+    assert np.all(C @ x >= lo - 1e-9 * (1 + np.abs(lo))) and np.all(C @ x <= hi + 1e-9 * (1 + np.abs(hi)))
+    f = lambda y: 0.5 * y @ H @ y + g @ y  # noqa: E731
+    assert f(x) <= 1e-9
+    up, low = np.isfinite(hi), np.isfinite(lo)
+    ref = qpsolvers.solve_qp(H, g, np.vstack([C[up], -C[low]]), np.concatenate([hi[up], -lo[low]]), solver="clarabel")
+    assert abs(f(x) - f(ref)) <= 1e-6 * max(1.0, np.abs(g).max() * np.abs(ref).max())
+    for name in ("daqp", "quadprog"):  # every method is held to the certificate: none may claim a false answer
+        other = ts.make_backend(name).solve(H, g, None, None, C, lo, hi)
+        assert other.status is not ts.SolveStatus.INFEASIBLE
+        assert other.status is not ts.SolveStatus.OPTIMAL or other.certificate.ok
+
+
+ISSUE_Q = np.array([-1.2479521440900168, 0, 0, -0.0698, 0, 0, -1.4193574303906205])
+ISSUE_V = np.array([-0.15491278463745395, -0.6259129903127217, -0.21978897796669575, 0.41009948262033996,
+                    -0.5514436533403696, -1.7098118699229314, -0.13070832054594647])
+
+
+@pytest.mark.parametrize("w", [1.0, 1e4, 1e5, 1e6, 1e7, 1e8])
+def test_recorded_panda_case_is_optimal_and_independent_of_the_level_weight(robots, w):
+    """The recorded Panda stack (two position tasks, hard joint bounds) with level-2 weight w: at w = 1e6
+    level 2 used to be reported infeasible by every back-end although staying put satisfies every row.
+    Now every w is optimal, equal to the reference, and q̈ does not depend on w."""
+    panda = robots["panda"]
+
+    def stack(weight):
+        l1 = ts.PositionTask(panda, "panda_hand_tcp", [-0.22767184867854973, -0.05404096867684688, 0.7964032578354426],
+                             point=[-0.02647703280838036, -0.13378769240194252, 0.09868687402854362],
+                             kp=7.922915531524391, weight=3.0853435007857155, name="l1")
+        l2 = ts.PositionTask(panda, "panda_hand_tcp", [0.033351312831424194, -0.16531017711498014, 0.8727955856960846],
+                             kp=34.76214897453041, weight=1.927247356951411, name="l2")
+        bounds = ts.JointBounds(panda, 0.05, acceleration_limit=18.35074821806949,
+                                position_margin=0.013231754572020193)
+        return ts.TaskStack(panda, [ts.Level([l1]), ts.Level([l2], weights=[weight])], hard=[bounds])
+
+    s = stack(w)
+    out = s.step(ISSUE_Q, ISSUE_V)
+    assert_matches_reference(s, out, panda.kinematics, f"w={w}")
+    unit = stack(1.0).step(ISSUE_Q, ISSUE_V)
+    np.testing.assert_allclose(out.qdd, unit.qdd, rtol=1e-8, atol=1e-8)
+
+
+def test_soft_stacks_equal_the_independent_reference(robots):
+    """Soft mode (eq. 1.10) on random stacks with inequality levels: the one QP's level residuals and slacks
+    equal the reference's (the same problem, level k's slack weighted w_k)."""
+    rng = np.random.default_rng(99)
+    for case in range(100):
+        nv = int(rng.integers(3, 9))
+        strict = synthetic_stack(rng, nv)
+        weights = list(10.0 ** rng.uniform(-6, 0, len(strict.levels)))
+        weights[int(rng.integers(len(weights)))] = 0.0 if rng.random() < 0.2 else weights[0]
+        stack = ts.TaskStack(FakeRobot(nv), strict.levels, hard=strict.hard, mode="soft", level_weights=weights)
+        out = stack.solve(None)
+        ref = reference_solve(stack, None)
+        assert out.ok, f"case {case}"
+        np.testing.assert_allclose([lvl.residual for lvl in out.levels], ref.residuals, rtol=1e-6,
+                                   atol=1e-6 * max(1.0, max(ref.residuals)), err_msg=f"case {case}")
+
+
+def test_a_level_the_compiled_solver_cannot_settle_reports_its_fallback():
+    """With the compiled method starved (max_iter = 0) every level with active rows goes to its fallback
+    (daqp): the report names it and counts the fallback, and the answer still equals the reference."""
+    rng = np.random.default_rng(5)
+    used = 0
+    for case in range(20):
+        nv = int(rng.integers(3, 8))
+        base = synthetic_stack(rng, nv)
+        stack = ts.TaskStack(FakeRobot(nv), base.levels, hard=base.hard, max_iter=0)
+        out = stack.solve(None)
+        ref = reference_solve(stack, None)
+        assert out.ok
+        for lvl, res in zip(out.levels, ref.residuals):
+            assert lvl.fallback == (lvl.method == "daqp")
+            assert lvl.method in ("closed_form", "none", "daqp")
+            assert abs(lvl.residual - res) <= 1e-6 * max(1.0, res)
+        assert stack.statistics.fallbacks == sum(lvl.fallbacks for lvl in out.levels)
+        used += sum(lvl.method == "daqp" for lvl in out.levels)
+    assert stack.statistics.steps == 1
+    assert used >= 5, "the cases never needed the fallback"
