@@ -28,3 +28,102 @@ def write_gif(frames, path, fps: float = 10.0) -> None:
         raise ValueError("no frames to write")
     images = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
     images[0].save(path, save_all=True, append_images=images[1:], duration=int(round(1000.0 / fps)), loop=0)
+
+
+def cpu_model() -> str | None:
+    """The CPU's model name (first ``model name`` of /proc/cpuinfo on Linux, else ``platform.processor()``)."""
+    import platform
+
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or None
+
+
+def machine_setup(distributions) -> dict:
+    """CPU model, platform, Python, CPU count, load average and the versions of ``distributions``.
+
+    For the header and the JSON document of the benchmarks: timings depend on the host, so every
+    result says where it was measured. A distribution that is not installed has version None.
+    """
+    import os
+    import platform
+    from importlib.metadata import PackageNotFoundError, version
+
+    versions = {}
+    for name in distributions:
+        try:
+            versions[name] = version(name)
+        except PackageNotFoundError:
+            versions[name] = None
+    try:
+        load = [round(x, 2) for x in os.getloadavg()]
+    except OSError:  # pragma: no cover - not on Linux
+        load = None
+    return {
+        "cpu_model": cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "load_average": load,
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "python": platform.python_version(),
+        "versions": versions,
+    }
+
+
+def setup_line(setup: dict) -> str:
+    """One readable line of :func:`machine_setup`'s document."""
+    versions = ", ".join(f"{k} {v}" for k, v in setup["versions"].items() if v is not None)
+    return (f"CPU: {setup['cpu_model']} ({setup['cpu_count']} cores, load average {setup['load_average']}), "
+            f"{setup['platform']}, python {setup['python']}; {versions}")
+
+
+class quiet_native_output:
+    """Context manager: discard what is written to the file descriptors ``fds`` (default 1, stdout) inside.
+
+    PyBullet prints ``pybullet build time: ...`` to stderr from C when it is imported, and
+    panda-gym's connection prints ``argv[0]=...`` lines to stdout; neither goes through
+    ``sys.stdout``/``sys.stderr``, and the latter would land in the middle of a ``--json`` document.
+    Everything written to those descriptors inside is discarded, Python's own output too (it is
+    flushed before and after), so only an import or an environment's construction should run inside
+    it; an exception raised inside is reported after the descriptors are restored.
+
+    Args:
+        fds: File descriptors to silence (1 stdout, 2 stderr).
+    """
+
+    def __init__(self, *fds: int):
+        self.fds = fds or (1,)
+
+    def _flush(self) -> None:
+        import sys
+
+        sys.stdout.flush()
+        sys.stderr.flush()
+        self._libc.fflush(None)  # C's buffered output goes where the descriptor points now
+
+    def __enter__(self):
+        import ctypes
+        import os
+
+        self._libc = ctypes.CDLL(None)
+        self._flush()
+        self._saved = [os.dup(fd) for fd in self.fds]
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        for fd in self.fds:
+            os.dup2(devnull, fd)
+        os.close(devnull)
+        return self
+
+    def __exit__(self, *exc):
+        import os
+
+        self._flush()
+        for fd, saved in zip(self.fds, self._saved):
+            os.dup2(saved, fd)
+            os.close(saved)
+        return False

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import statistics
 
 import pytest
 from _support import load_script
@@ -19,11 +20,11 @@ be = load_script("bench_env.py")
 REACH = "TaskStack/Reach-v0"
 
 
-def test_tiny_run_returns_and_prints_json(capsys, tmp_path):
+def test_tiny_run_returns_and_prints_json(capfd, tmp_path):
     out = tmp_path / "bench.json"
     doc = be.main(["--steps", "30", "--repeats", "1", "--resets", "2", "--id", "Reach-v0", "--json",
                    "--no-progress", "--out", str(out)])
-    printed = json.loads(capsys.readouterr().out)  # stdout is the JSON document only
+    printed = json.loads(capfd.readouterr().out)  # stdout (the descriptor) is the JSON document only
     assert printed == doc
     assert json.loads(out.read_text(encoding="utf-8")) == doc
     assert set(doc["results"]) == {REACH}
@@ -36,8 +37,29 @@ def test_tiny_run_returns_and_prints_json(capsys, tmp_path):
     assert r["control_dt_s"] == pytest.approx(0.05)
     assert r["physics_dt_s"] == pytest.approx(0.005)
     assert r["kwargs"] == {}
-    assert "meets_target" not in r  # only the target id gets the flag
+    assert "meets_target" not in r  # only the target id gets the flag, and only with --compare
+    assert r["peer"] is None and r["ratio"] is None
     assert doc["setup"]["cpu_count"] == os.cpu_count()
+    assert doc["setup"]["versions"]["pybullet"] is not None
+
+
+def test_compare_reports_the_ratio_of_its_own_rates(capfd, monkeypatch):
+    pytest.importorskip("panda_gym")
+    monkeypatch.setattr(be, "TARGET_ID", REACH)  # the flag's logic, on the cheapest id
+    doc = be.main(["--steps", "20", "--repeats", "2", "--resets", "1", "--id", "Reach-v0", "--compare",
+                   "--json", "--no-progress"])
+    # panda-gym's connection prints its options from C: they must not reach the JSON on stdout
+    assert json.loads(capfd.readouterr().out) == doc
+    r = doc["results"][REACH]["default"]
+    peer = r["peer"]
+    assert peer["id"] == "PandaReach-v3"
+    assert peer["dt_s"] == pytest.approx(0.04)  # 20 substeps of 2 ms
+    assert len(peer["steps_per_s_repeats"]) == len(r["steps_per_s_repeats"]) == 2
+    assert peer["steps_per_s"] == pytest.approx(statistics.median(peer["steps_per_s_repeats"]))
+    assert peer["sim_s_per_wall_s"] == pytest.approx(peer["steps_per_s"] * 0.04)
+    assert r["ratio"] == pytest.approx(r["sim_s_per_wall_s"] / peer["sim_s_per_wall_s"])
+    assert r["meets_target"] == (r["ratio"] >= be.TARGET_RATIO)
+    assert doc["params"]["peer"] == "PandaReach-v3" and doc["params"]["compare"] is True
 
 
 def test_full_id_is_accepted():
