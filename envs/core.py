@@ -3,12 +3,12 @@
 One class, :class:`TaskStackEnv`, serves every registered id; its
 ``scenario`` (:mod:`envs.scenes`) says which terms the stack has:
 
-===============================  ==========================================================
-``TaskStack/Reach-v0``           reach > posture
-``TaskStack/ReachGaze-v0``       reach, gaze (two orderings), posture
-``TaskStack/ReachGazeAvoid-v0``  avoidance of a static panel, reach, gaze (three orderings)
+=====================================  ==========================================================
+``TaskStack/Reach-v0``                 reach > posture
+``TaskStack/ReachGaze-v0``             reach, gaze (two orderings), posture
+``TaskStack/ReachGazeAvoid-v0``        avoidance of a static panel, reach, gaze (three orderings)
 ``TaskStack/ReachGazeAvoidMoving-v0``  the same with the panel sliding along its width
-===============================  ==========================================================
+=====================================  ==========================================================
 
 **Stepping.** One env step is one high-level decision. Inside it,
 ``control_steps`` control steps of the taskstack controller run from the

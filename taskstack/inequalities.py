@@ -93,8 +93,8 @@ class JointBounds(InequalityTerm):
             continuous joints get no position bound).
         dt: Control period δt (s) of the integrator in use.
         position_lower, position_upper: q bounds (rad or m), default URDF limits.
-        velocity_limit: |v| bound (rad/s), default URDF velocity limits.
-        acceleration_limit: |q̈| bound (rad/s²), scalar or per joint; URDFs
+        velocity_limit: ``|v|`` bound (rad/s), default URDF velocity limits.
+        acceleration_limit: ``|q̈|`` bound (rad/s²), scalar or per joint; URDFs
             carry none, default 10 rad/s².
         position_margin: Distance kept from the URDF position limits (rad).
         name: Term name.

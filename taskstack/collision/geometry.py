@@ -270,7 +270,7 @@ def fcl_query(obj_a, obj_b, result) -> tuple[float, np.ndarray, np.ndarray]:
 
 
 def normal_from_witness(d: float, wa: np.ndarray, wb: np.ndarray, tol: float = 1e-6) -> np.ndarray | None:
-    """``n = (w_a − w_b)/d`` normalized, or None at contact (|d| ≤ tol) or for coincident witness points."""
+    """``n = (w_a − w_b)/d`` normalized, or None at contact (``|d| ≤ tol``) or for coincident witness points."""
     if abs(d) <= tol:
         return None
     delta = np.asarray(wa) - np.asarray(wb)
