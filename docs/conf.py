@@ -3,7 +3,7 @@
 Build (warnings are errors)::
 
     pip install -e ".[docs]"
-    python -m sphinx -W --keep-going -b html docs docs/_build/html
+    python -m sphinx -W --keep-going -E -b html docs docs/_build/html   # then open docs/_build/html/index.html
 
 The API reference is generated from the docstrings (Google style, read by napoleon). ``API``
 below is the one list of documented modules: every page of the reference is written from it
@@ -68,7 +68,6 @@ extensions = [
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
 exclude_patterns = ["_build"]
 myst_heading_anchors = 3  # README links like (#benchmarks) resolve to their headings
-
 
 
 def _absent(module: str) -> bool:
@@ -157,7 +156,8 @@ def _top_level_table() -> str:
         else:  # a constant
             role, target, summary = "data", f"{_assigning_module(name)}.{name}", ""
         rows.append(f"   * - :py:{role}:`taskstack.{name} <{target}>`\n     - {summary}")
-    return ".. list-table::\n   :header-rows: 1\n   :widths: 35 65\n\n   * - name\n     - summary\n" + "\n".join(rows) + "\n"
+    head = ".. list-table::\n   :header-rows: 1\n   :widths: 35 65\n\n   * - name\n     - summary\n"
+    return head + "\n".join(rows) + "\n"
 
 
 def _defining_modules() -> list[str]:

@@ -357,8 +357,8 @@ def _require_pink() -> None:
     try:
         import pink  # noqa: F401
     except ImportError as exc:
-        raise SystemExit('--compare needs pink: pip install pin-pink (or the project\'s extra: pip install -e ".[bench]")'
-                         ) from exc
+        raise SystemExit("--compare needs pink: pip install pin-pink "
+                         '(or the project\'s extra: pip install -e ".[bench]")') from exc
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
