@@ -26,7 +26,7 @@ position motors instead.
 ``Box(-1, 1)`` of
 
 * 3 — the reach reference, scaled into the workspace box (m, world), or with
-  ``reference="goal_offset"`` an offset of ±``REFERENCE_OFFSET`` = 0.4 m per axis
+  ``reference="goal_offset"`` an offset of ``±REFERENCE_OFFSET`` = 0.4 m per axis
   from the goal (clipped to the box);
 * 3 — gaze scenarios: the gaze target's offset from the inspection point,
   ``±GAZE_OFFSET`` (m) per axis;
@@ -163,7 +163,7 @@ class TaskStackEnv(gym.Env):
         success_speed: Success needs the hand slower than this (m/s), default 0.1: passing
             through the goal at speed is not reaching it.
         reference: ``"workspace"`` (default): the action's first 3 entries scale into the
-            workspace box; ``"goal_offset"``: they are an offset of ±``REFERENCE_OFFSET`` m per
+            workspace box; ``"goal_offset"``: they are an offset of ``±REFERENCE_OFFSET`` m per
             axis from the goal (clipped to the box), so that the zero action aims at the goal.
         blend_time: Blend time (s) of a phase switch, default 0.1.
         render_size: (width, height) of ``rgb_array`` frames, default (320, 240).
