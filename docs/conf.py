@@ -21,6 +21,8 @@ import re
 import sys
 from pathlib import Path
 
+from sphinx.pycode import ModuleAnalyzer
+
 DOCS = Path(__file__).resolve().parent
 ROOT = DOCS.parent
 sys.path.insert(0, str(ROOT))  # document the sources next to this file, installed or not
@@ -153,8 +155,10 @@ def _top_level_table() -> str:
             target, summary = f"{obj.__module__}.{obj.__qualname__}", _summary(obj)
         elif inspect.isfunction(obj):
             role, target, summary = "func", f"{obj.__module__}.{obj.__qualname__}", _summary(obj)
-        else:  # a constant
-            role, target, summary = "data", f"{_assigning_module(name)}.{name}", ""
+        else:  # a constant: its ``#:`` comment, where the module assigns it
+            module = _assigning_module(name)
+            comment = ModuleAnalyzer.for_module(module).find_attr_docs().get(("", name), [""])
+            role, target, summary = "data", f"{module}.{name}", comment[0]
         rows.append(f"   * - :py:{role}:`taskstack.{name} <{target}>`\n     - {summary}")
     head = ".. list-table::\n   :header-rows: 1\n   :widths: 35 65\n\n   * - name\n     - summary\n"
     return head + "\n".join(rows) + "\n"
