@@ -627,3 +627,40 @@ def level_squared_residuals(B, r, x, starts, stops):
             s += e * e
         out[k] = s
     return out
+
+
+# ----------------------------------------------------------------------------- the entry from Python
+#: Columns of the per-level ``layout`` matrix (int64, one row per level).
+L_TASK_START, L_TASK_STOP, L_OWN_START, L_OWN_STOP, L_FINITE, L_ENTRY, L_LOCK = range(7)
+
+
+@njit(cache=True, nogil=True)
+def run(B, r, G, h, w, C, lower, upper, layout, eps, rank_tol, big, max_iter, compiled,
+        x_hat, Z, LG, Lh, widen, k_from, stage_from, report, slack):
+    """:func:`run_levels` called with flat arrays: numba types a namedtuple argument field by field on
+    every call (about twice the cost of the same arrays passed flat), so the structures are built here.
+
+    Args:
+        B, r: Every level's weighted task rows and targets (:class:`TaskRows` without the bounds).
+        G, h, w: Every level's one-sided rows and their slack weights (:class:`OwnRows` without the bounds).
+        C, lower, upper: The hard rows.
+        layout: (K, 7) int64: per level its task-row and own-row bounds, finiteness, entry stage and lock
+            flag (columns ``L_*``).
+        eps, rank_tol, big, max_iter, compiled: :class:`Settings`.
+        x_hat, Z, LG, Lh, widen: :class:`State` after the levels above ``k_from``.
+        k_from, stage_from: Where to start.
+        report: (3, K) int64, rows code, method, free dimension (written).
+        slack: Per own row, its slack (written).
+
+    Returns:
+        ``(k, stage, x_hat, Z, LG, Lh, widen)`` as :func:`run_levels` returns them.
+    """
+    tasks = TaskRows(B, r, layout[:, L_TASK_START].copy(), layout[:, L_TASK_STOP].copy())
+    own = OwnRows(G, h, w, layout[:, L_OWN_START].copy(), layout[:, L_OWN_STOP].copy())
+    hard = HardRows(C, lower, upper)
+    state = State(x_hat, Z, LG, Lh, widen)
+    settings = Settings(eps, rank_tol, big, max_iter, compiled)
+    rep = Report(report[0], report[1], report[2], slack)
+    k, stage, s = run_levels(tasks, own, hard, state, layout[:, L_FINITE] != 0, layout[:, L_ENTRY].copy(),
+                             layout[:, L_LOCK] != 0, k_from, stage_from, settings, rep)
+    return k, stage, s.x_hat, s.Z, s.LG, s.Lh, s.widen

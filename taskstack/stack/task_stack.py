@@ -49,7 +49,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Iterable, Sequence
+from typing import Iterable, NamedTuple, Sequence
 
 import numpy as np
 
@@ -88,14 +88,26 @@ class StackStatistics:
     failures: int = 0
 
 
-class _Problem:
-    """One step's rows, as the compiled level step takes them, plus what the reports need."""
+class _Problem(NamedTuple):
+    """One step's rows as the compiled level step takes them (flat), plus what the reports need."""
 
-    __slots__ = ("tasks", "own", "hard", "finite", "entry", "locks", "own_level")
+    B: np.ndarray
+    r: np.ndarray
+    G: np.ndarray
+    h: np.ndarray
+    w: np.ndarray
+    hard: K.HardRows
+    layout: np.ndarray
+    own_level: np.ndarray
 
-    def __init__(self, tasks, own, hard, finite, entry, locks, own_level):
-        self.tasks, self.own, self.hard = tasks, own, hard
-        self.finite, self.entry, self.locks, self.own_level = finite, entry, locks, own_level
+
+class _Layout(NamedTuple):
+    """The per-level layout of a strict stack for one set of own-row counts (cached): the ``layout``
+    matrix (columns ``K.L_*``), the rows' slack weights (all 1) and each own row's level."""
+
+    matrix: np.ndarray
+    weights: np.ndarray
+    own_level: np.ndarray
 
 
 class TaskStack:
@@ -152,8 +164,13 @@ class TaskStack:
         self._solver_spec = solver
         self._settings = settings
         self._backends: dict[object, QPBackend] = {}
+        self._backend_key = None
         self.statistics = StackStatistics()
         self._B: np.ndarray | None = None  # weighted task rows of every level, laid out by _plan
+        self._layouts: dict[tuple, _Layout] = {}
+        self._no_rows = np.zeros((0, self.nv))
+        self._x0 = np.zeros(self.nv)  # the compiled step never writes into its inputs
+        self._eye = np.eye(self.nv)
 
     def _check_terms(self, robot) -> None:
         everything = [t for lvl in self.levels for t in lvl.tasks + lvl.inequalities] + self.hard
@@ -182,6 +199,7 @@ class TaskStack:
     def reset_solvers(self) -> None:
         """Forget the back-ends' warm starts, so that the next solves do not depend on earlier ones."""
         self._backends.clear()
+        self._backend_key = None
 
     def reset_statistics(self) -> None:
         """Zero :attr:`statistics`."""
@@ -238,15 +256,16 @@ class TaskStack:
             nan = SolveStatus.NON_FINITE_INPUT
             reports = [LevelReport(lvl.name, nan, math.nan, 0.0, math.nan, 0) for lvl in self.levels]
             return StackOutput(np.zeros(self.nv), nan, reports, terms, ineqs, mode)
-        finite = [rows_ok and ineq_ok for rows_ok, ineq_ok in
-                  zip(K.level_rows_finite(self._B, self._r, self._level_starts, self._level_stops).tolist(),
-                      [o[2] for o in own])]
+        finite = K.level_rows_finite(self._B, self._r, self._level_starts, self._level_stops)
+        for k, rows in enumerate(own):
+            if not rows[2]:
+                finite[k] = False
         problem = self._strict_problem(own, hard, finite) if mode == "strict" else \
             self._soft_problem(own, hard, finite)
-        state, report, statuses, methods, fallbacks = self._run(problem, mode)
-        x, box_violation, rounding = self._project(state.x_hat, box)
-        return self._output(x, box_violation, rounding, report, statuses, methods, fallbacks, problem, finite, terms,
-                            ineqs, mode)
+        x, report, slack, statuses, methods, fallbacks = self._run(problem, mode)
+        x, box_violation, rounding = self._project(x, box)
+        return self._output(x, box_violation, rounding, report, slack, statuses, methods, fallbacks, problem, finite,
+                            terms, ineqs, mode)
 
     # ----------------------------------------------------------- the rows of a step
     def _plan(self, terms_by_level) -> None:
@@ -267,6 +286,7 @@ class TaskStack:
             self._task_slices.append(task_slices)
         self._level_starts = np.array([sl.start for sl in self._slices], dtype=np.int64)
         self._level_stops = np.array([sl.stop for sl in self._slices], dtype=np.int64)
+        self._layouts = {}
         # Soft mode's row weights: √w_k on every row of level k.
         self._sqrt_level_weight = np.concatenate(
             [np.full(sl.stop - sl.start, math.sqrt(w)) for sl, w in zip(self._slices, self.level_weights)]) \
@@ -327,23 +347,37 @@ class TaskStack:
                           np.concatenate([h.upper for h in rowsets])), box
 
     def _strict_problem(self, own, hard, finite) -> _Problem:
-        sizes = np.array([o[0].shape[0] for o in own], dtype=np.int64)
-        stops = np.cumsum(sizes)
-        starts = stops - sizes
-        G = np.vstack([o[0] for o in own]) if len(own) > 1 else own[0][0]
-        h = np.concatenate([o[1] for o in own]) if len(own) > 1 else own[0][1]
-        tasks = K.TaskRows(self._B, self._r, self._level_starts, self._level_stops)
-        has_tasks = (self._level_stops - self._level_starts) > 0
-        entry = np.where(has_tasks & (sizes > 0), K.SLACK, K.HARD).astype(np.int64)
-        locks = np.ones(len(own), dtype=np.bool_)
-        locks[-1] = False
-        own_level = np.repeat(np.arange(len(own)), sizes)
-        return _Problem(tasks, K.OwnRows(np.ascontiguousarray(G), h, np.ones(h.shape[0]), starts, stops), hard,
-                        np.array(finite, dtype=np.bool_), entry, locks, own_level)
+        sizes = tuple(o[0].shape[0] for o in own)
+        layout = self._layouts.get(sizes)
+        if layout is None:  # the levels' row counts changed (an inequality term's active rows): lay out again
+            layout = self._layouts[sizes] = self._strict_layout(sizes)
+        layout.matrix[:, K.L_FINITE] = finite
+        present = [o for o in own if o[0].shape[0]]
+        if not present:
+            G, h = self._no_rows, _EMPTY
+        elif len(present) == 1:
+            G, h = present[0][0], present[0][1]
+        else:
+            G, h = np.vstack([o[0] for o in present]), np.concatenate([o[1] for o in present])
+        return _Problem(self._B, self._r, G, h, layout.weights, hard, layout.matrix, layout.own_level)
+
+    def _strict_layout(self, sizes) -> "_Layout":
+        n_levels = len(sizes)
+        stops = np.cumsum(np.array(sizes, dtype=np.int64))
+        matrix = np.zeros((n_levels, 7), dtype=np.int64)
+        matrix[:, K.L_TASK_START] = self._level_starts
+        matrix[:, K.L_TASK_STOP] = self._level_stops
+        matrix[:, K.L_OWN_START] = stops - np.array(sizes, dtype=np.int64)
+        matrix[:, K.L_OWN_STOP] = stops
+        has_tasks = self._level_stops > self._level_starts
+        matrix[:, K.L_ENTRY] = np.where(has_tasks & (np.array(sizes) > 0), K.SLACK, K.HARD)
+        matrix[:, K.L_LOCK] = 1
+        matrix[-1, K.L_LOCK] = 0
+        return _Layout(matrix, np.ones(int(stops[-1])), np.repeat(np.arange(n_levels), sizes))
 
     def _soft_problem(self, own, hard, finite) -> _Problem:
         """The soft QP as one level: rows √w_k (task rows of level k); own rows with slack weight w_k."""
-        keep = [ok and w > 0.0 for ok, w in zip(finite, self.level_weights)]
+        keep = [bool(ok) and w > 0.0 for ok, w in zip(finite, self.level_weights)]
         B = self._B * self._sqrt_level_weight[:, None]
         r = self._r * self._sqrt_level_weight
         for sl, ok in zip(self._slices, finite):
@@ -358,33 +392,39 @@ class TaskStack:
             w = np.concatenate([np.full(p[0].shape[0], p[2]) for p in parts])
             own_level = np.concatenate([np.full(p[0].shape[0], p[3]) for p in parts])
         else:
-            G, h, w, own_level = np.zeros((0, self.nv)), _EMPTY, _EMPTY, np.zeros(0, dtype=np.int64)
-        m, ms = B.shape[0], G.shape[0]
-        tasks = K.TaskRows(B, r, np.zeros(1, dtype=np.int64), np.full(1, m, dtype=np.int64))
-        own_rows = K.OwnRows(G, h, w, np.zeros(1, dtype=np.int64), np.full(1, ms, dtype=np.int64))
-        entry = np.full(1, K.SLACK if ms else K.HARD, dtype=np.int64)
-        return _Problem(tasks, own_rows, hard, np.ones(1, dtype=np.bool_), entry, np.zeros(1, dtype=np.bool_),
-                        own_level)
+            G, h, w, own_level = self._no_rows, _EMPTY, _EMPTY, np.zeros(0, dtype=np.int64)
+        layout = np.array([[0, B.shape[0], 0, G.shape[0], 1, K.SLACK if G.shape[0] else K.HARD, 0]], dtype=np.int64)
+        return _Problem(B, r, G, h, w, hard, layout, own_level)
 
     # ----------------------------------------------------------- the level loop
     def _run(self, problem: _Problem, mode: str):
-        """Levels through the compiled step; a level it cannot settle goes to its back-end's methods."""
-        n_levels = problem.entry.shape[0]
-        backends = [self._backend(k if mode == "strict" else "soft") for k in range(n_levels)]
-        compiled = all(isinstance(b, DualActiveSetBackend) for b in backends)
-        settings = K.Settings(self.epsilon, self.rank_tol, INF, backends[0].max_iter if compiled else 0, compiled)
-        state = K.State(np.zeros(self.nv), np.eye(self.nv), np.zeros((0, self.nv)), _EMPTY, False)
-        report = K.new_report(n_levels, problem.own.G.shape[0])
-        statuses = [SolveStatus.OPTIMAL] * n_levels
-        methods = [""] * n_levels
-        fallbacks = [0] * n_levels
-        k, stage = 0, int(problem.entry[0])
+        """Levels through the compiled step; a level it cannot settle goes to its back-end's methods.
+
+        Returns ``(q̈, report, slack, statuses, methods, fallbacks)``; the last three are None when every
+        level was settled in the compiled call (then the report's codes say everything).
+        """
+        layout = problem.layout
+        n_levels = layout.shape[0]
+        backends = self._level_backends(mode, n_levels)
+        compiled = self._compiled
+        report = np.zeros((3, n_levels), dtype=np.int64)
+        slack = np.zeros(problem.G.shape[0])
+        hard = problem.hard
+        x_hat, Z, LG, Lh, widen = self._x0, self._eye, self._no_rows, _EMPTY, False
+        k, stage = 0, int(layout[0, K.L_ENTRY])
+        statuses = methods = fallbacks = None
         while True:
-            k, stage, state = K.run_levels(problem.tasks, problem.own, problem.hard, state, problem.finite,
-                                           problem.entry, problem.locks, k, stage, settings, report)
+            k, stage, x_hat, Z, LG, Lh, widen = K.run(
+                problem.B, problem.r, problem.G, problem.h, problem.w, hard.C, hard.lower, hard.upper, layout,
+                self.epsilon, self.rank_tol, INF, self._max_iter, compiled, x_hat, Z, LG, Lh, widen, k, stage,
+                report, slack)
             if k == n_levels:
                 break
-            res, state = self._external(problem, state, k, stage, backends[k], compiled, settings, report)
+            if statuses is None:
+                statuses, methods, fallbacks = [SolveStatus.OPTIMAL] * n_levels, [""] * n_levels, [0] * n_levels
+            state = K.State(x_hat, Z, LG, Lh, widen)
+            res, state = self._external(problem, state, k, stage, backends[k], compiled, report, slack)
+            x_hat, Z, LG, Lh, widen = state
             if res is None:  # the stage's rows cannot hold as hard rows: its slack decides
                 stage = K.SLACK
                 continue
@@ -392,39 +432,46 @@ class TaskStack:
             k += 1
             if k == n_levels:
                 break
-            stage = int(problem.entry[k])
-        for j in range(n_levels):
-            if report.code[j] == K.SKIPPED:
-                statuses[j], methods[j] = SolveStatus.NON_FINITE_INPUT, "none"
-            elif not methods[j]:
-                methods[j] = _METHODS[int(report.method[j])]
-            self.statistics.fallbacks += fallbacks[j]
-            if statuses[j] not in (SolveStatus.OPTIMAL, SolveStatus.NON_FINITE_INPUT):
-                self.statistics.failures += 1
-        return state, report, statuses, methods, fallbacks
+            stage = int(layout[k, K.L_ENTRY])
+        return x_hat, report, slack, statuses, methods, fallbacks
 
-    def _external(self, problem: _Problem, state, k: int, stage: int, backend: QPBackend, compiled: bool, settings,
-                  report) -> tuple[QPResult | None, K.State]:
+    def _level_backends(self, mode: str, n_levels: int) -> list[QPBackend]:
+        """One persistent back-end per strict level (warm starts stay meaningful), one for the soft QP; sets
+        ``_compiled`` (all of them the compiled dual active set) and ``_max_iter``."""
+        key = (mode, n_levels)
+        if self._backend_key != key:
+            backends = [self._backend(k if mode == "strict" else "soft") for k in range(n_levels)]
+            self._compiled = all(isinstance(b, DualActiveSetBackend) for b in backends)
+            self._max_iter = backends[0].max_iter if self._compiled else 0
+            self._level_backend_list, self._backend_key = backends, key
+        return self._level_backend_list
+
+    def _external(self, problem: _Problem, state, k: int, stage: int, backend: QPBackend, compiled: bool, report,
+                  slack) -> tuple[QPResult | None, K.State]:
         """Level k's stage through ``backend.solve`` (after the compiled method, if that one failed).
 
         Returns ``(result, state)``: the result that settled (or failed to settle) the level, and the state
         after it; ``(None, state)`` when a hard-first stage of a level with own rows is infeasible.
         """
         self.statistics.external_solves += 1
-        own = problem.own
+        layout = problem.layout
+        tasks = K.TaskRows(problem.B, problem.r, layout[:, K.L_TASK_START].copy(), layout[:, K.L_TASK_STOP].copy())
+        own = K.OwnRows(problem.G, problem.h, problem.w, layout[:, K.L_OWN_START].copy(),
+                        layout[:, K.L_OWN_STOP].copy())
+        settings = K.Settings(self.epsilon, self.rank_tol, INF, self._max_iter, compiled)
         has_own = own.stops[k] > own.starts[k]
-        H, g, rows, lo, hi, feasible = K.level_qp(problem.tasks, own, problem.hard, state, k, stage, settings)
+        H, g, rows, lo, hi, feasible = K.level_qp(tasks, own, problem.hard, state, k, stage, settings)
         if not feasible:
             if stage == K.HARD and has_own:
                 return None, state
             return QPResult(np.zeros(g.shape[0]), SolveStatus.INFEASIBLE, 0,
                             "a row the levels above made constant cannot hold", method="none"), state
-        start = 1 if compiled else 0
-        res = backend.solve(H, g, None, None, rows, lo, hi, validate=False, start=start)
+        res = backend.solve(H, g, None, None, rows, lo, hi, validate=False, start=1 if compiled else 0)
         if res.ok:
             method = K.M_CLOSED if res.method == "closed_form" else K.M_EXTERNAL
-            applied, new_state = K.finish_level(problem.tasks, own, problem.hard, state, k, stage, res.x, res.duals,
-                                                problem.locks[k], method, settings, report)
+            rep = K.Report(report[0], report[1], report[2], slack)
+            applied, new_state = K.finish_level(tasks, own, problem.hard, state, k, stage, res.x, res.duals,
+                                                bool(layout[k, K.L_LOCK]), method, settings, rep)
             if applied:
                 return res, new_state
             res = res._replace(status=SolveStatus.UNCERTIFIED, message=res.message + "; fails the level's certificate")
@@ -432,7 +479,6 @@ class TaskStack:
             return None, state  # no method settled the hard-first QP: the slack QP decides
         return res, state
 
-    # ----------------------------------------------------------- the output
     @staticmethod
     def _project(x: np.ndarray, box) -> tuple[np.ndarray, float, bool]:
         """q̈ projected onto the hard box rows, the largest violation that removed (rad/s²), and whether
@@ -450,29 +496,41 @@ class TaskStack:
         size = np.abs(x) + np.abs(clipped) + 1.0
         return clipped, float(moved.max()), bool(np.all(moved <= TOLERANCE * size))
 
-    def _output(self, x, box_violation, rounding, report, statuses, methods, fallbacks, problem, finite, terms, ineqs,
-                mode) -> StackOutput:
+    def _output(self, x, box_violation, rounding, report, slack, statuses, methods, fallbacks, problem, finite, terms,
+                ineqs, mode) -> StackOutput:
         B, r_all = self._B, self._r
-        if not all(finite):
+        if not finite.all():
             for sl, ok in zip(self._slices, finite):
                 if not ok:
                     B[sl] = 0.0
                     r_all[sl] = 0.0
         sq = K.level_squared_residuals(B, r_all, x, self._level_starts, self._level_stops).tolist()
-        slack = np.zeros(len(self.levels))
-        if report.slack.size:
-            np.maximum.at(slack, problem.own_level, report.slack)
+        level_slack = [0.0] * len(self.levels)
+        if slack.size:
+            per_level = np.zeros(len(self.levels))
+            np.maximum.at(per_level, problem.own_level, slack)
+            level_slack = per_level.tolist()
+        codes, method_codes, free = report.tolist()
         reports = []
         for k, lvl in enumerate(self.levels):
-            sq_k = sq[k] if finite[k] else math.nan
             j = k if mode == "strict" else 0
-            free = int(report.free[j]) if mode == "strict" else self.nv
-            reports.append(LevelReport(lvl.name, statuses[j], math.sqrt(sq_k), float(slack[k]), 0.5 * sq_k, free,
-                                       methods[j], fallbacks[j]))
-        if mode == "soft":
-            reports = [rep._replace(status=SolveStatus.NON_FINITE_INPUT, method="none")
-                       if not finite[k] else rep for k, rep in enumerate(reports)]
-        status = next((lvl.status for lvl in reports if lvl.status is not SolveStatus.OPTIMAL), SolveStatus.OPTIMAL)
+            status = statuses[j] if statuses is not None else SolveStatus.OPTIMAL
+            method = methods[j] if methods is not None and methods[j] else _METHODS[method_codes[j]]
+            if codes[j] == K.SKIPPED or not finite[k]:
+                status, method = SolveStatus.NON_FINITE_INPUT, "none"
+            n_fallbacks = fallbacks[j] if fallbacks is not None else 0
+            sq_k = sq[k] if finite[k] else math.nan
+            reports.append(LevelReport(lvl.name, status, math.sqrt(sq_k), level_slack[k], 0.5 * sq_k,
+                                       free[j] if mode == "strict" else self.nv, method, n_fallbacks))
+        if fallbacks is not None:
+            self.statistics.fallbacks += sum(fallbacks)
+        status = SolveStatus.OPTIMAL
+        for rep in reports:
+            if rep.status is not SolveStatus.OPTIMAL:
+                if status is SolveStatus.OPTIMAL:
+                    status = rep.status
+                if rep.status is not SolveStatus.NON_FINITE_INPUT and (mode == "strict" or rep is reports[0]):
+                    self.statistics.failures += 1
         if status is SolveStatus.OPTIMAL and not rounding:
             status = SolveStatus.UNCERTIFIED  # the projection removed more than rounding
         return StackOutput(x, status, reports, terms, ineqs, mode, box_violation)
