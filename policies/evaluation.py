@@ -191,6 +191,33 @@ def record_episode(policy, env: gym.Env, seed: int, deterministic: bool = True) 
     return frames, info
 
 
+def evaluate_baselines(env_id: str, n_episodes: int, seed: int, reward_type: str = "dense",
+                       progress: bool = False) -> list[dict[str, Any]]:
+    """The reference rows of every results table, on the scenes ``seed … seed + n_episodes − 1``.
+
+    :class:`RandomPolicy` (generator seed 0) in both action modes (``references`` and ``joint``)
+    and :class:`policies.scripted.ScriptedPolicy` (references mode), each an
+    :func:`evaluate_policy` summary on ``env_id`` with ``reward_type``, plus ``name``
+    (``"random (references)"``, ``"random (joint)"``, ``"scripted"``), ``policy``, ``action_mode``
+    and ``train_steps`` (0).
+    """
+    from .scripted import ScriptedPolicy
+
+    rows = []
+    for name, policy_name, mode in (("random (references)", "random", "references"),
+                                    ("random (joint)", "random", "joint"),
+                                    ("scripted", "scripted", "references")):
+        kwargs = {"action_mode": mode, "reward_type": reward_type}
+        env = make_env(env_id, kwargs)
+        try:
+            policy = RandomPolicy(env, seed=0) if policy_name == "random" else ScriptedPolicy(env)
+            summary = evaluate_policy(policy, env_id, n_episodes, seed, kwargs, env=env, progress=progress)
+        finally:
+            env.close()
+        rows.append(dict(summary, name=name, policy=policy_name, action_mode=mode, train_steps=0))
+    return rows
+
+
 def evaluate_policy(policy, env_id: str, n_episodes: int = 50, seed: int = 1000, env_kwargs: dict | None = None,
                     deterministic: bool = True, progress: bool = False, env: gym.Env | None = None) -> dict[str, Any]:
     """Run ``n_episodes`` seeded episodes of ``policy`` and summarize them.

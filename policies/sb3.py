@@ -12,7 +12,12 @@ target increments directly (the RL baseline without the stack).
 * :func:`train` — the whole run into one folder: ``final_model.zip``, ``best_model.zip``
   and ``evaluations.npz`` (``EvalCallback`` on a separately seeded eval env),
   ``checkpoints/``, ``monitor/``, ``progress.csv`` + TensorBoard events, ``config.json``;
-* :func:`load_model` — reads the algorithm from that ``config.json`` (or tries PPO, then SAC).
+  (``on_evaluation`` hands each periodic evaluation, an :class:`EvaluationPoint`, to a caller:
+  ``policies.sweep`` reports it to Ray Tune);
+* :func:`load_model` — reads the algorithm from that ``config.json`` (or tries PPO, then SAC);
+* :func:`evaluate_run` — a run folder's model on seeded scenes (with its own env kwargs), and
+  :func:`learning_curve` — its periodic evaluations: what ``scripts/report_results.py`` and
+  ``policies.sweep`` both use.
 
 Observations are the envs' ``Dict(observation, achieved_goal, desired_goal)``; both agents
 use ``MultiInputPolicy`` on it (no ``VecNormalize``: the quantities are O(1) in SI units —
@@ -38,19 +43,19 @@ import platform
 import time
 import warnings
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, NamedTuple, Sequence
 
 import gymnasium as gym
 import numpy as np
 import stable_baselines3 as sb3
 from stable_baselines3 import PPO, SAC, HerReplayBuffer
 from stable_baselines3.common.buffers import DictReplayBuffer
-from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback, EvalCallback
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-from .evaluation import resolve_env_id
+from .evaluation import evaluate_policy, make_env, resolve_env_id
 
 ALGOS = ("ppo", "sac")
 
@@ -238,7 +243,7 @@ def _resolve_hyperparams(algo: str, overrides: dict[str, Any], n_envs: int = 1) 
     params = default_hyperparams(algo)
     if algo == "ppo":
         params["n_steps"] = max(PPO_ROLLOUT // max(int(n_envs), 1), 1)
-    for key, value in overrides.items():
+    for key, value in copy.deepcopy(overrides).items():  # SB3 adds keys to policy_kwargs: not to the caller's dict
         if key == "replay_buffer_class" and isinstance(value, str):
             value = getattr(sb3, value) if hasattr(sb3, value) else getattr(sb3.common.buffers, value)
         elif key in ("replay_buffer_kwargs", "policy_kwargs") and isinstance(value, str):
@@ -302,12 +307,46 @@ class SeededEvalCallback(EvalCallback):
         return super()._on_step()
 
 
+class EvaluationPoint(NamedTuple):
+    """One periodic evaluation of :func:`train` (the trainer's eval env, not the held-out scenes).
+
+    Attributes:
+        timesteps: Environment steps trained so far (summed over the parallel envs).
+        success_rate: Fraction of the ``n_eval_episodes`` episodes that succeeded, in [0, 1]
+            (``None`` if the env reports no ``is_success``).
+        mean_reward: Mean episode return of the evaluation (the training env's reward).
+        best_mean_reward: Best ``mean_reward`` so far (the one ``best_model.zip`` was saved at).
+    """
+
+    timesteps: int
+    success_rate: float | None
+    mean_reward: float
+    best_mean_reward: float
+
+
+class _EvaluationHook(BaseCallback):
+    """``EvalCallback(callback_after_eval=...)`` child: hands each evaluation to ``fn`` as an
+    :class:`EvaluationPoint` (e.g. a Ray Tune ``report``)."""
+
+    def __init__(self, fn: Callable[[EvaluationPoint], None]):
+        super().__init__(verbose=0)
+        self.fn = fn
+
+    def _on_step(self) -> bool:
+        parent = self.parent
+        successes = getattr(parent, "evaluations_successes", [])
+        rate = float(np.mean(successes[-1])) if successes else None
+        self.fn(EvaluationPoint(int(self.num_timesteps), rate, float(parent.last_mean_reward),
+                                float(parent.best_mean_reward)))
+        return True
+
+
 def train(algo: str, env_id: str, total_timesteps: int, *, n_envs: int = 1, seed: int = 0,
           out_dir: str | os.PathLike = "runs/run", env_kwargs: dict | None = None, eval_freq: int = 10_000,
           n_eval_episodes: int = 20, eval_seed: int | None = None, checkpoint_freq: int = 50_000,
           progress_bar: bool = True, log_formats: Sequence[str] = ("stdout", "csv", "tensorboard"),
           vec: str = "subproc", torch_threads: int | None = 1, verbose: int = 1,
-          **hyperparams) -> Path:
+          on_evaluation: Callable[[EvaluationPoint], None] | None = None, **hyperparams) -> Path:
     """Train PPO or SAC (+HER) on a TaskStack env; everything goes into ``out_dir``.
 
     Args:
@@ -332,6 +371,8 @@ def train(algo: str, env_id: str, total_timesteps: int, *, n_envs: int = 1, seed
         vec: ``"subproc"`` or ``"dummy"`` (see :func:`make_vec_env`).
         torch_threads: ``torch.set_num_threads`` (default 1; ``None`` leaves it).
         verbose: SB3 verbosity of the model and the callbacks.
+        on_evaluation: Called with an :class:`EvaluationPoint` after every periodic evaluation
+            (``scripts/sweep.py`` reports it to Ray Tune); ``None``: nothing.
         **hyperparams: Overrides of :data:`PPO_DEFAULTS` / :func:`sac_defaults` (SB3 argument names).
 
     Returns:
@@ -362,8 +403,9 @@ def train(algo: str, env_id: str, total_timesteps: int, *, n_envs: int = 1, seed
         callbacks = []
         if eval_freq > 0:
             eval_env = make_vec_env(env_id, 1, eval_seed, env_kwargs, vec="dummy")
+            hook = None if on_evaluation is None else _EvaluationHook(on_evaluation)
             callbacks.append(SeededEvalCallback(eval_seed, eval_env, n_eval_episodes=n_eval_episodes,
-                                                eval_freq=max(int(eval_freq) // n_envs, 1),
+                                                eval_freq=max(int(eval_freq) // n_envs, 1), callback_after_eval=hook,
                                                 best_model_save_path=str(out), log_path=str(out),
                                                 deterministic=True, verbose=verbose))
         if checkpoint_freq > 0:
@@ -451,6 +493,71 @@ def _load(algo: str, path: str, env, device: str):
         "replay_buffer_class": DictReplayBuffer, "replay_buffer_kwargs": {}, "buffer_size": 1})
 
 
+def learning_curve(run_dir: str | os.PathLike) -> tuple[np.ndarray, np.ndarray] | None:
+    """(env steps, success rate) of the periodic evaluations of a :func:`train` run, or ``None``.
+
+    Read from ``run_dir/evaluations.npz`` (``EvalCallback``): ``timesteps`` (int, env steps summed
+    over the parallel envs) and the per-evaluation success fraction in [0, 1] over its
+    ``n_eval_episodes`` episodes. ``None`` without that file or without successes logged.
+    """
+    path = Path(run_dir) / "evaluations.npz"
+    if not path.is_file():
+        return None
+    data = np.load(path)
+    if "successes" not in data.files or not len(data["timesteps"]):
+        return None
+    return np.asarray(data["timesteps"], dtype=np.int64), np.asarray(data["successes"], dtype=float).mean(axis=1)
+
+
+def evaluate_run(run_dir: str | os.PathLike, n_episodes: int, seed: int, model_file: str = "best",
+                 reward_type: str | None = "dense", progress: bool = False) -> dict[str, Any]:
+    """Evaluate the model of a :func:`train` run folder on seeded scenes (:func:`policies.evaluation.evaluate_policy`).
+
+    The env id and kwargs come from the run's ``config.json`` (so a joint-mode run is evaluated in
+    the joint mode); ``reward_type`` replaces the training reward (``None``: keep it), so that mean
+    returns of runs trained on different rewards are comparable (the reward changes neither the
+    dynamics nor the success test).
+
+    Args:
+        run_dir: Folder written by :func:`train` (``config.json``, ``best_model.zip``, ``final_model.zip``).
+        n_episodes: Episodes; episode ``i`` starts from ``reset(seed=seed + i)``.
+        seed: First episode seed.
+        model_file: ``"best"`` (``best_model.zip``, picked by the periodic evaluation) or ``"final"``.
+        reward_type: Reward of the evaluation env, or ``None``.
+        progress: A tqdm bar over the episodes.
+
+    Returns:
+        The :func:`~policies.evaluation.evaluate_policy` summary plus ``policy`` (the algo),
+        ``action_mode``, ``train_reward_type``, ``train_steps``, ``train_wall_time_s`` and ``model`` (path).
+
+    Raises:
+        FileNotFoundError: no ``config.json`` or no model file in ``run_dir``.
+        ValueError: a bad ``model_file``.
+    """
+    if model_file not in ("best", "final"):
+        raise ValueError(f"model_file must be 'best' or 'final', got {model_file!r}")
+    folder = Path(run_dir)
+    cfg_path = folder / "config.json"
+    if not cfg_path.is_file():
+        raise FileNotFoundError(f"{folder} has no config.json (not a policies.sb3.train output folder)")
+    cfg = json.loads(cfg_path.read_text())
+    model_path = folder / f"{model_file}_model.zip"
+    if not model_path.is_file():
+        raise FileNotFoundError(f"{model_path} does not exist (is the run finished?)")
+    train_kwargs = dict(cfg.get("env_kwargs") or {})
+    kwargs = dict(train_kwargs) if reward_type is None else dict(train_kwargs, reward_type=reward_type)
+    env = make_env(cfg["env_id"], kwargs)
+    try:
+        model = load_model(model_path, algo=cfg.get("algo"))
+        summary = evaluate_policy(model, cfg["env_id"], n_episodes, seed, kwargs, env=env, progress=progress)
+    finally:
+        env.close()
+    return dict(summary, policy=cfg["algo"], action_mode=kwargs.get("action_mode", "references"),
+                train_reward_type=train_kwargs.get("reward_type", "dense"),
+                train_steps=int(cfg.get("num_timesteps", cfg.get("total_timesteps", 0))),
+                train_wall_time_s=cfg.get("wall_time_s"), model=str(model_path))
+
+
 def make_env_for_model(model_path: str | os.PathLike, env_id: str | None = None,
                        env_kwargs: dict | None = None) -> tuple[str, dict]:
     """The env id and kwargs a saved model was trained with (its ``config.json``), updated by the arguments."""
@@ -465,4 +572,4 @@ def make_env_for_model(model_path: str | os.PathLike, env_id: str | None = None,
 
 __all__ = ["ALGOS", "PPO_DEFAULTS", "SAC_DEFAULTS", "HER_KWARGS", "PPO_ROLLOUT", "default_hyperparams", "sac_defaults",
            "EnvFactory", "make_vec_env", "build_model", "train", "load_model", "read_config", "make_env_for_model",
-           "set_torch_threads", "SeededEvalCallback"]
+           "set_torch_threads", "SeededEvalCallback", "EvaluationPoint", "learning_curve", "evaluate_run"]

@@ -33,8 +33,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import json_safe  # noqa: E402
 
@@ -49,59 +47,19 @@ def _run_arg(text: str) -> tuple[str, Path]:
     return name, path
 
 
-def learning_curve(run_dir: Path) -> tuple[np.ndarray, np.ndarray] | None:
-    """(env steps, success rate) of the run's periodic evaluations, or None without ``evaluations.npz``."""
-    path = run_dir / "evaluations.npz"
-    if not path.is_file():
-        return None
-    data = np.load(path)
-    if "successes" not in data.files or not len(data["timesteps"]):
-        return None
-    return np.asarray(data["timesteps"]), np.asarray(data["successes"], dtype=float).mean(axis=1)
-
-
 def evaluate_all(env_id: str, runs: list[tuple[str, Path]], episodes: int, seed: int, model_file: str,
                  progress: bool, reward_type: str = "dense") -> list[dict]:
     """One evaluation per row of the table (random ×2, scripted, each run), all with ``reward_type``."""
-    from policies.evaluation import RandomPolicy, evaluate_policy, make_env
-    from policies.scripted import ScriptedPolicy
+    from policies.evaluation import evaluate_baselines
+    from policies.sb3 import evaluate_run
 
-    rows = []
-    for mode in ("references", "joint"):
-        kwargs = {"action_mode": mode, "reward_type": reward_type}
-        env = make_env(env_id, kwargs)
-        try:
-            summary = evaluate_policy(RandomPolicy(env, seed=0), env_id, episodes, seed, kwargs, env=env,
-                                      progress=progress)
-        finally:
-            env.close()
-        rows.append(dict(summary, name=f"random ({mode})", policy="random", action_mode=mode, train_steps=0))
-    kwargs = {"action_mode": "references", "reward_type": reward_type}
-    env = make_env(env_id, kwargs)
-    try:
-        summary = evaluate_policy(ScriptedPolicy(env), env_id, episodes, seed, kwargs, env=env, progress=progress)
-    finally:
-        env.close()
-    rows.append(dict(summary, name="scripted", policy="scripted", action_mode="references", train_steps=0))
-
-    from policies.sb3 import load_model, read_config
-
+    rows = evaluate_baselines(env_id, episodes, seed, reward_type, progress)
     for name, folder in runs:
-        cfg = read_config(folder / "config.json")
-        model_path = folder / f"{model_file}_model.zip"
-        if not model_path.is_file():
-            raise SystemExit(f"{model_path} does not exist (is the run finished?)")
-        kwargs = dict(cfg.get("env_kwargs") or {}, reward_type=reward_type)
-        env = make_env(cfg["env_id"], kwargs)
         try:
-            model = load_model(model_path)
-            summary = evaluate_policy(model, cfg["env_id"], episodes, seed, kwargs, env=env, progress=progress)
-        finally:
-            env.close()
-        rows.append(dict(summary, name=name, policy=cfg["algo"], action_mode=kwargs.get("action_mode", "references"),
-                         train_reward_type=(cfg.get("env_kwargs") or {}).get("reward_type", "dense"),
-                         train_steps=int(cfg.get("num_timesteps", cfg.get("total_timesteps", 0))),
-                         train_wall_time_s=cfg.get("wall_time_s"), model=str(model_path)))
+            summary = evaluate_run(folder, episodes, seed, model_file, reward_type, progress)
+        except FileNotFoundError as exc:
+            raise SystemExit(str(exc)) from None
+        rows.append(dict(summary, name=name))
     return rows
 
 
@@ -125,6 +83,8 @@ def plot_curves(runs: list[tuple[str, Path]], rows: list[dict], env_id: str, pat
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from policies.sb3 import learning_curve
 
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for name, folder in runs:
