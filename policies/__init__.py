@@ -11,9 +11,14 @@
 * :mod:`policies.sb3` — PPO and SAC + HER with documented defaults: ``make_vec_env``
   (Monitor-wrapped, SubprocVecEnv for ``n_envs > 1``), ``build_model``, ``train`` (eval and
   checkpoint callbacks, CSV/TensorBoard logs, ``config.json``), ``load_model``. Needs
-  stable-baselines3 and torch (``pip install -e ".[rl]"``).
+  stable-baselines3 and torch (``pip install -e ".[rl]"``);
+* :mod:`policies.sweep` — multi-seed sweeps of named training configurations on Ray Tune
+  (resumable, local or on a cluster), each trial evaluated on the held-out scenes
+  :data:`~policies.sweep.HELD_OUT_SEEDS`; :mod:`policies.aggregate` — IQM and mean success over
+  seeds with stratified-bootstrap intervals (rliable), learning curves with bands. Need
+  ``pip install -e ".[rl,sweep]"``.
 
-CLIs: ``scripts/train.py`` and ``scripts/evaluate.py``; RL Zoo hyperparameters in ``hyperparams/``.
+CLIs: ``scripts/train.py``, ``scripts/evaluate.py``, ``scripts/sweep.py``; RL Zoo hyperparameters in ``hyperparams/``.
 Layering: ``policies`` imports ``envs`` and ``taskstack``, never the reverse; importing this package
 imports neither torch nor SB3.
 """
