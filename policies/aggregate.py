@@ -195,6 +195,7 @@ def _config_record(name: str, reports: list[dict], reps: int, confidence: float,
         "steps_to_threshold": [steps_to_threshold(r["curve"]["timesteps"], r["curve"]["success_rate"])
                                for r in reports],
         "threshold": SUCCESS_THRESHOLD,
+        "train_steps": [int(r["train"]["num_timesteps"]) for r in reports],
         "train_steps_per_s": [r["train"]["steps_per_s"] for r in reports],
         "train_wall_time_s": [r["train"]["wall_time_s"] for r in reports],
     }
@@ -228,7 +229,8 @@ def aggregate(trial_reports: Sequence[dict], baselines: Sequence[dict] = (), rep
         the seeds of each seed's mean simulated time to success, s; seeds without a success are
         left out), ``collisions`` / ``episodes`` (summed over seeds), ``steps_to_threshold`` (per
         seed, env steps to the first periodic evaluation with success >= :data:`SUCCESS_THRESHOLD`;
-        ``None``: never), ``train_steps_per_s`` and ``curve`` (mean and band of the periodic
+        ``None``: never), ``train_steps`` (env steps trained, per seed: PPO rounds the budget up to
+        whole rollouts), ``train_steps_per_s`` and ``curve`` (mean and band of the periodic
         evaluations' success across seeds).
 
     Raises:
@@ -260,7 +262,7 @@ def _fmt_steps(steps: list[int | None]) -> str:
     reached = [s for s in steps if s is not None]
     if not reached:
         return f"0 / {len(steps)} seeds"
-    return f"{len(reached)} / {len(steps)} seeds; median {np.median(reached) / 1000:.0f}k"
+    return f"{len(reached)} / {len(steps)} seeds; median {float(np.median(reached)) / 1000:.3g}k"
 
 
 def _fmt_time(t: float | None) -> str:
@@ -276,7 +278,8 @@ def markdown_table(agg: dict) -> str:
     lines = [head]
     for c in agg["configs"]:
         per_seed = ", ".join(f"{s:.2f}" for s in c["per_seed_success"])
-        lines.append(f"| {c['label']} | {c['action_mode']} | {c['n_seeds']} × {c['budget']:,} "
+        steps = sorted(set(c["train_steps"]))  # PPO rounds the budget up to whole rollouts
+        lines.append(f"| {c['label']} | {c['action_mode']} | {c['n_seeds']} × {'/'.join(f'{s:,}' for s in steps)} "
                      f"| {_fmt_interval(c['success']['iqm'])} | {_fmt_interval(c['success']['mean'])} | {per_seed} "
                      f"| {_fmt_time(c['mean_time_to_success_s'])} | {c['collisions']} / {c['episodes']} "
                      f"| {_fmt_steps(c['steps_to_threshold'])} |")
@@ -294,10 +297,11 @@ def plot_learning_curves(agg: dict, path, title: str | None = None) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    fig, ax = plt.subplots(figsize=(10, 4.5))
     for c in agg["configs"]:
         curve = c["curve"]
-        line, = ax.plot(curve["timesteps"], curve["mean"], marker="o", ms=3, label=f"{c['label']} ({c['n_seeds']} seeds)")
+        seeds = f"{c['n_seeds']} seed{'s' if c['n_seeds'] > 1 else ''}"
+        line, = ax.plot(curve["timesteps"], curve["mean"], marker="o", ms=3, label=f"{c['label']} ({seeds})")
         ax.fill_between(curve["timesteps"], curve["low"], curve["high"], color=line.get_color(), alpha=0.2, lw=0)
     for b in agg["baselines"]:
         if b["policy"] == "scripted":
@@ -313,7 +317,7 @@ def plot_learning_curves(agg: dict, path, title: str | None = None) -> None:
     ax.set_title(title or f"mean over seeds, band: {100 * agg['confidence']:.0f} % bootstrap CI across seeds",
                  fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="best")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

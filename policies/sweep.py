@@ -382,7 +382,9 @@ def run_sweep(trials: Sequence[Trial], settings: SweepSettings, sweep_dir: str |
         own_ray = not ray.is_initialized()
         if own_ray:
             if address is None:
-                ray.init(num_cpus=int(num_cpus or os.cpu_count() or 1), include_dashboard=False)
+                # "local": always a new embedded Ray, never a cluster that RAY_ADDRESS or an earlier
+                # `ray start` left behind
+                ray.init(address="local", num_cpus=int(num_cpus or os.cpu_count() or 1), include_dashboard=False)
             else:
                 ray.init(address=address)
         try:
@@ -467,9 +469,7 @@ def aggregate_sweep(out_dir: str | os.PathLike, sweep_dir: str | os.PathLike | N
     """
     from . import aggregate as agg
     from .evaluation import evaluate_baselines
-    from .sb3 import set_torch_threads
 
-    set_torch_threads(1)
     out = Path(out_dir)
     trials_out = out / "trials"
     trials_out.mkdir(parents=True, exist_ok=True)
@@ -479,7 +479,9 @@ def aggregate_sweep(out_dir: str | os.PathLike, sweep_dir: str | os.PathLike | N
             if (folder / REPORT_FILE).is_file() and (wanted is None or folder.name in wanted):
                 shutil.copyfile(folder / REPORT_FILE, trials_out / f"{folder.name}.json")
         _write_json(out / "sweep_log.json", sweep_wall_time(sweep_dir))
-    reports = [json.loads(p.read_text()) for p in sorted(trials_out.glob("*.json"))]
+    order = {name: i for i, name in enumerate(CONFIGS)}  # the README's row order, other configurations after
+    reports = sorted((json.loads(p.read_text()) for p in trials_out.glob("*.json")),
+                     key=lambda r: (order.get(r["config"], len(order)), r["config"], r["seed"]))
     if not reports:
         raise FileNotFoundError(f"no trial reports in {trials_out} (aggregate a finished sweep folder first)")
     scenes = {(r["heldout"]["seed"], r["heldout"]["n_episodes"]) for r in reports}

@@ -59,7 +59,7 @@ def _mtimes(folder: Path) -> dict[str, int]:
 def sweep(tmp_path_factory):
     """The tiny sweep, run once on a local 2-CPU Ray (shut down afterwards)."""
     root = tmp_path_factory.mktemp("sweep")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         outcome = run_sweep(TRIALS, TINY, root, verbose=0)
     finally:
@@ -321,3 +321,16 @@ def test_readme_grid():
     check_seeds(trials, SweepSettings())
     assert CONFIGS["sac_residual"].hyperparams == {"replay_buffer_class": None}
     assert {CONFIGS[n].env_kwargs.get("action_mode") for n in ("sac_joint", "ppo_joint")} == {"joint"}
+
+
+def test_cli_status_and_bad_arguments(sweep):
+    root, _ = sweep
+    script = [sys.executable, str(REPO / "scripts" / "sweep.py")]
+    out = subprocess.run(script + ["status", "--sweep-dir", str(root)], check=True, capture_output=True, text=True,
+                         cwd=REPO).stdout
+    assert "2 of 2 trials done" in out and all(t.name in out for t in TRIALS)
+    bad = subprocess.run(script + ["run", "--budget", "0", "--sweep-dir", str(root)], capture_output=True, text=True,
+                         cwd=REPO)
+    assert bad.returncode == 2 and "--budget must be >= 1" in bad.stderr
+    bad = subprocess.run(script + ["run", "--configs", "nope"], capture_output=True, text=True, cwd=REPO)
+    assert bad.returncode == 2 and "sac_residual" in bad.stderr
