@@ -153,11 +153,17 @@ class TrialStatus(NamedTuple):
 
 
 class SweepOutcome(NamedTuple):
-    """What one :func:`run_sweep` call did (trial names) and its wall time (s)."""
+    """What one :func:`run_sweep` call did, as trial names, and its wall time (s).
+
+    ``ran``: finished in this call; ``skipped``: finished before; ``failed``: raised (Ray's error
+    files are under ``SWEEP_DIR/ray``); ``unfinished``: stopped without an error (an interrupted
+    sweep: the same call resumes them).
+    """
 
     ran: list[str]
     skipped: list[str]
     failed: list[str]
+    unfinished: list[str]
     wall_time_s: float
 
 
@@ -261,6 +267,7 @@ def trial_report(trial_dir: str | os.PathLike, heldout_seed: int, heldout_episod
     if not cfg or cfg.get("status") != "done":
         raise FileNotFoundError(f"{folder}: training not finished (config.json status != 'done')")
     heldout = evaluate_run(folder, heldout_episodes, heldout_seed, "best", reward_type)
+    heldout["model"] = "best_model.zip"  # relative to the trial folder: the report is committed, the folder is not
     curve = learning_curve(folder)
     steps, success = (np.zeros(0, int), np.zeros(0)) if curve is None else curve
     data = np.load(folder / "evaluations.npz") if (folder / "evaluations.npz").is_file() else None
@@ -377,7 +384,7 @@ def run_sweep(trials: Sequence[Trial], settings: SweepSettings, sweep_dir: str |
     todo = [s for s in specs if states[s["name"]] != "done"]
     skipped = [s["name"] for s in specs if states[s["name"]] == "done"]
     t0, started = time.perf_counter(), datetime.now(timezone.utc).isoformat(timespec="seconds")
-    ran, failed = [], []
+    ran, failed, unfinished = [], [], []
     if todo:
         own_ray = not ray.is_initialized()
         if own_ray:
@@ -404,11 +411,16 @@ def run_sweep(trials: Sequence[Trial], settings: SweepSettings, sweep_dir: str |
         finally:
             if own_ray:
                 ray.shutdown()
-        for r in results:
-            (failed if r.error is not None else ran).append(r.config["trial"])
-    outcome = SweepOutcome(sorted(ran), skipped, sorted(failed), time.perf_counter() - t0)
+        errors = {r.config["trial"] for r in results if r.error is not None}
+        for spec in todo:  # the folders, not Ray's statuses, say what is finished (also after a Ctrl-C)
+            if trial_state(spec) == "done":
+                ran.append(spec["name"])
+            else:
+                (failed if spec["name"] in errors else unfinished).append(spec["name"])
+    outcome = SweepOutcome(ran, skipped, failed, unfinished, time.perf_counter() - t0)
     _log_invocation(root, {"started_utc": started, "wall_time_s": outcome.wall_time_s, "ran": outcome.ran,
-                           "skipped": outcome.skipped, "failed": outcome.failed, "address": address,
+                           "skipped": outcome.skipped, "failed": outcome.failed, "unfinished": outcome.unfinished,
+                           "address": address,
                            "num_cpus": num_cpus or (os.cpu_count() if address is None else None),
                            "cpus_per_trial": cpus_per_trial, "max_concurrent": max_concurrent,
                            "settings": settings._asdict()})
@@ -439,12 +451,12 @@ def sweep_wall_time(sweep_dir: str | os.PathLike) -> dict[str, Any]:
     """Wall time of a sweep from its ``sweep_log.jsonl``: the calls that ran trials, summed.
 
     Returns:
-        ``{"wall_time_s", "invocations"}`` (``invocations``: the log's entries that ran or failed a
-        trial), or zero and ``[]`` without a log.
+        ``{"wall_time_s", "invocations"}`` (``invocations``: the log's entries that ran, failed or
+        left unfinished a trial), or zero and ``[]`` without a log.
     """
     path = Path(sweep_dir) / "sweep_log.jsonl"
     entries = [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.is_file() else []
-    active = [e for e in entries if e["ran"] or e["failed"]]
+    active = [e for e in entries if e["ran"] or e["failed"] or e.get("unfinished")]
     return {"wall_time_s": float(sum(e["wall_time_s"] for e in active)), "invocations": active}
 
 
@@ -452,12 +464,13 @@ def aggregate_sweep(out_dir: str | os.PathLike, sweep_dir: str | os.PathLike | N
                     names: Sequence[str] | None = None, reps: int | None = None) -> dict[str, Any]:
     """A sweep's results table from its per-trial reports (:func:`policies.aggregate.aggregate`).
 
-    Writes into ``out_dir``: ``trials/<trial>.json`` (copied from the finished trials of
-    ``sweep_dir``, restricted to ``names`` if given; without ``sweep_dir`` the reports already
-    there are used, so the table is re-derived without re-training), ``sweep_log.json``
-    (:func:`sweep_wall_time`, with ``sweep_dir``), ``baselines.json`` (scripted and random on the
-    same held-out scenes, :func:`policies.evaluation.evaluate_baselines`; evaluated only if missing
-    or on other scenes), ``aggregate.json`` (plus ``sweep``: wall time, env steps and env steps per
+    Writes into ``out_dir``: ``trials/<trial>.json`` (with ``sweep_dir``: replaced by copies of the
+    reports of its finished trials, restricted to ``names`` if given; without ``sweep_dir`` the
+    reports already there are used, so the table is re-derived without re-training),
+    ``sweep_log.json`` (:func:`sweep_wall_time`, with ``sweep_dir``), ``baselines.json`` (scripted
+    and random on the same held-out scenes, :func:`policies.evaluation.evaluate_baselines`:
+    evaluated with ``sweep_dir``, or if missing or on other scenes; otherwise reused),
+    ``aggregate.json`` (plus ``sweep``: wall time, env steps and env steps per
     second of the whole sweep, when its log is there), ``table.md`` and ``learning_curves.png``.
 
     Returns:
@@ -474,6 +487,8 @@ def aggregate_sweep(out_dir: str | os.PathLike, sweep_dir: str | os.PathLike | N
     trials_out = out / "trials"
     trials_out.mkdir(parents=True, exist_ok=True)
     if sweep_dir is not None:
+        for stale in trials_out.glob("*.json"):  # copies of an earlier aggregation: the sweep's own replace them
+            stale.unlink()
         wanted = None if names is None else set(names)
         for folder in sorted((Path(sweep_dir) / "trials").glob("*")):
             if (folder / REPORT_FILE).is_file() and (wanted is None or folder.name in wanted):
@@ -491,7 +506,7 @@ def aggregate_sweep(out_dir: str | os.PathLike, sweep_dir: str | os.PathLike | N
     reward_type = reports[0]["heldout"]["env_kwargs"].get("reward_type", "dense")
     base_path = out / "baselines.json"
     baselines = _read_json(base_path) if base_path.is_file() else None
-    if not baselines or {(b["seed"], b["n_episodes"]) for b in baselines} != scenes:
+    if sweep_dir is not None or not baselines or {(b["seed"], b["n_episodes"]) for b in baselines} != scenes:
         baselines = evaluate_baselines(SWEEP_ENV, episodes, seed, reward_type)
         base_path.write_text(json.dumps(baselines, indent=2, allow_nan=False) + "\n")
     result = agg.aggregate(reports, baselines, **({} if reps is None else {"reps": reps}))

@@ -98,9 +98,12 @@ def cmd_run(args, parser) -> int:
     except ValueError as exc:
         raise SystemExit(f"error: {exc}") from None
     print(f"ran {len(outcome.ran)} trials, skipped {len(outcome.skipped)} finished ones, "
-          f"{len(outcome.failed)} failed, in {outcome.wall_time_s:.0f} s")
-    if outcome.failed:
-        print("failed: " + ", ".join(outcome.failed) + f" (Ray's error files: {args.sweep_dir}/ray)")
+          f"{len(outcome.failed)} failed, {len(outcome.unfinished)} unfinished, in {outcome.wall_time_s:.0f} s")
+    if outcome.failed or outcome.unfinished:
+        if outcome.failed:
+            print("failed: " + ", ".join(outcome.failed) + f" (Ray's error files: {args.sweep_dir}/ray)")
+        if outcome.unfinished:
+            print("unfinished: " + ", ".join(outcome.unfinished) + " (rerun the same command to resume)")
         return 1
     if args.aggregate_out is not None:
         return aggregate_into(args.aggregate_out, args.sweep_dir, [t.name for t in trials])

@@ -69,7 +69,8 @@ def sweep(tmp_path_factory):
 
 def test_tiny_sweep_trial_folders(sweep):
     root, outcome = sweep
-    assert outcome.failed == [] and sorted(outcome.ran) == sorted(t.name for t in TRIALS) and outcome.skipped == []
+    assert outcome.failed == [] == outcome.unfinished == outcome.skipped
+    assert sorted(outcome.ran) == sorted(t.name for t in TRIALS)
     for t in TRIALS:
         folder = root / "trials" / t.name
         cfg = json.loads((folder / "config.json").read_text())
