@@ -31,7 +31,9 @@ from .exceptions import (
     TaskPointSingularityError,
     TaskStackError,
     UnknownFrameError,
+    UnknownCommandError,
     UnknownJointError,
+    UnknownPhaseError,
     UnknownRobotError,
     UnknownSolverError,
 )
@@ -50,7 +52,6 @@ from .switching import (
     SwitchOutput,
     TimeElapsed,
     Transition,
-    UnknownPhaseError,
 )
 from .simulation import TaskLog, Trajectory, frame_poses, integrate, simulate
 from .solvers import DEFAULT_SOLVER, Certificate, QPBackend, QPResult, SolveStatus, available_solvers, make_backend

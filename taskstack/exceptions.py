@@ -60,6 +60,18 @@ class UnknownSolverError(UnknownNameError):
     kind = "solver"
 
 
+class UnknownPhaseError(UnknownNameError):
+    """A phase name that the switching controller does not have."""
+
+    kind = "phase"
+
+
+class UnknownCommandError(UnknownNameError):
+    """A command that no :class:`~taskstack.switching.Command` condition of the controller listens to."""
+
+    kind = "command"
+
+
 class InvalidParameterError(TaskStackError, ValueError):
     """A parameter (gain, weight, shape, reference) with a bad value or shape."""
 

@@ -309,7 +309,8 @@ def load_robot(
             the example-robot-data share directory.
 
     Raises:
-        UnknownRobotError: neither a known name nor an existing ``.urdf`` file.
+        UnknownRobotError: neither a known name nor a path (lists the known names).
+        AssetNotFoundError: a path (it ends in ``.urdf`` or has a directory) to a file that does not exist.
         UnknownJointError: a controlled or locked joint the URDF does not have.
         InvalidParameterError: both ``controlled_joints`` and ``locked_joints`` given.
     """
@@ -321,6 +322,10 @@ def load_robot(
         name = robot_str
     else:
         urdf_path = Path(robot_str).expanduser()
+        looks_like_a_path = urdf_path.suffix.lower() == ".urdf" or os.sep in robot_str or "/" in robot_str
+        if looks_like_a_path and not urdf_path.is_file():
+            raise AssetNotFoundError(f"URDF file not found: {robot_str!r} (resolved to {urdf_path.resolve()}); "
+                                     f"or use a known robot name: {', '.join(sorted(KNOWN_ROBOTS))}")
         if urdf_path.suffix.lower() != ".urdf" or not urdf_path.is_file():
             raise UnknownRobotError(
                 robot_str, KNOWN_ROBOTS, hint="or pass the path of an existing .urdf file"

@@ -34,17 +34,11 @@ from typing import Callable, NamedTuple, Sequence
 import numpy as np
 
 from ._validation import as_scalar
-from .exceptions import InvalidParameterError, UnknownNameError
+from .exceptions import InvalidParameterError, UnknownCommandError, UnknownPhaseError
 from .kinematics import Kinematics
 from .solvers.backends import SolveStatus
 from .stack import StackOutput, TaskStack
 from .tasks.base import LeastSquaresTerm, Task
-
-
-class UnknownPhaseError(UnknownNameError):
-    """A phase name that the switching controller does not have."""
-
-    kind = "phase"
 
 
 class SwitchContext(NamedTuple):
@@ -256,6 +250,8 @@ class SwitchingController:
                 raise InvalidParameterError(f"transition condition must be a Condition, got {tr.condition!r}")
         if initial not in self.phases:
             raise UnknownPhaseError(initial, self.phases, hint="initial phase")
+        #: The commands :meth:`command` accepts: the names of the transitions' Command conditions.
+        self.command_names = sorted({tr.condition.name for tr in self.transitions if isinstance(tr.condition, Command)})
         self.initial = initial
         self.reset()
 
@@ -273,7 +269,15 @@ class SwitchingController:
         self.events: list[SwitchEvent] = []
 
     def command(self, name: str) -> None:
-        """Post an external command; :class:`Command` conditions see it at the next step."""
+        """Post an external command; :class:`Command` conditions see it at the next step.
+
+        Raises:
+            UnknownCommandError: no :class:`Command` condition of the transitions listens to ``name``
+                (the message lists those that do).
+        """
+        if name not in self.command_names:
+            raise UnknownCommandError(name, self.command_names,
+                                      hint="a command is the name of a Command condition of a transition")
         self._commands.add(str(name))
 
     def _check_transitions(self, kin: Kinematics) -> tuple[SwitchEvent, ...]:

@@ -48,12 +48,16 @@ def test_unknown_robot_error_is_a_taskstack_error_and_a_key_error():
         ts.load_robot("no_such_robot")
 
 
-def test_nonexistent_urdf_path_is_rejected_with_the_path(tmp_path):
-    """A .urdf path that does not exist is not silently loaded: UnknownRobotError naming the path."""
-    missing = tmp_path / "missing_robot.urdf"
-    with pytest.raises(ts.UnknownRobotError) as info:
+@pytest.mark.parametrize("path", ["missing_robot.urdf", "sub/dir/robot", "/no/such/file.urdf"])
+def test_nonexistent_urdf_path_says_file_not_found(tmp_path, path):
+    """A path (a .urdf name, or anything with a directory) to a file that does not exist: AssetNotFoundError
+    (a FileNotFoundError) saying "not found", naming the path — not "unknown robot" — and listing the names."""
+    missing = path if path.startswith("/") else str(tmp_path / path)
+    with pytest.raises(ts.AssetNotFoundError) as info:
         ts.load_robot(missing)
-    assert str(missing) in str(info.value)
+    message = str(info.value)
+    assert "not found" in message and missing in message and "panda" in message
+    assert isinstance(info.value, FileNotFoundError)
 
 
 def test_unknown_locked_joint_is_rejected(ur5):
@@ -118,11 +122,13 @@ def test_locked_joint_is_not_a_posture_joint(panda):
 # --------------------------------------------------------------------------- solvers
 @pytest.mark.parametrize(
     "build",
-    [lambda r: ts.make_backend("osqpp"), lambda r: ts.SoftController(r, [ts.PostureTask(r)], solver="osqpp")],
-    ids=["make_backend", "SoftController"],
+    [lambda r: ts.make_backend("osqpp"), lambda r: ts.SoftController(r, [ts.PostureTask(r)], solver="osqpp"),
+     lambda r: ts.TaskStack(r, [ts.PostureTask(r)], solver="osqpp")],
+    ids=["make_backend", "SoftController", "TaskStack"],
 )
 def test_unknown_solver_lists_valid_solvers(ur5, build):
-    """An unknown QP back-end raises UnknownSolverError naming it and listing proxqp, quadprog and daqp."""
+    """An unknown QP back-end raises UnknownSolverError naming it and listing proxqp, quadprog and daqp — at
+    construction, not at the first step."""
     with pytest.raises(ts.UnknownSolverError) as info:
         build(ur5)
     message = str(info.value)
@@ -376,3 +382,19 @@ def test_task_built_for_another_robot_is_rejected(ur5, panda):
     task = ts.PostureTask(panda, name="panda_posture")
     with pytest.raises(ts.InvalidParameterError, match="panda_posture"):
         ts.SoftController(ur5, [task])
+
+
+# --------------------------------------------------------------------------- switching
+def test_an_unknown_command_is_refused_at_the_call(ur5):
+    """SwitchingController.command with a name no Command condition listens to: UnknownCommandError naming it
+    and listing the commands that exist; nothing is posted (the next step stays in its phase)."""
+    stacks = {p: ts.TaskStack(ur5, [ts.PostureTask(ur5, name=f"posture {p}")]) for p in ("a", "b")}
+    ctrl = ts.SwitchingController(ur5, stacks, [ts.Transition("a", "b", ts.Command("go"))], initial="a", dt=0.01)
+    with pytest.raises(ts.UnknownCommandError) as info:
+        ctrl.command("no_such_phase")
+    assert "'no_such_phase'" in str(info.value) and "go" in str(info.value)
+    assert isinstance(info.value, ts.TaskStackError)
+    q = np.zeros(6)
+    assert ctrl.step(q, q).phase == "a"
+    ctrl.command("go")
+    assert ctrl.step(q, q).phase == "b"

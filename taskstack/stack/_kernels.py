@@ -274,7 +274,8 @@ def _stage_rows(hard, own_G, own_h, own_c, state, stage, big, n):
 
 class _Stage(NamedTuple):
     """One stage's QP: the least-squares objective ``½‖F z − f‖² + ½‖σ‖²``, its factor L (H = L Lᵀ),
-    unconstrained minimizer y0, H and g, the rows, and whether every constant row holds."""
+    unconstrained minimizer y0, the rows, and whether every constant row holds (H and g are formed only
+    for another back-end: :func:`level_qp`)."""
 
     F: np.ndarray
     f: np.ndarray
@@ -295,18 +296,30 @@ def _pose_stage(F, f, hard, own_G, own_h, own_c, state, stage, big):
     ms = own_G.shape[0]
     n = nz + ms if stage == SLACK else nz
     ok, Lz, z0 = least_squares_factor(F, f)
-    L = np.zeros((n, n))
-    y0 = np.zeros(n)
+    if n == nz:
+        L, y0 = Lz, z0
+    else:
+        L = np.zeros((n, n))
+        y0 = np.zeros(n)
+        for i in range(nz):
+            y0[i] = z0[i]
+            for j in range(i + 1):
+                L[i, j] = Lz[i, j]
+        for i in range(nz, n):
+            L[i, i] = 1.0
+    rows, lo, hi, feasible = _stage_rows(hard, own_G, own_h, own_c, state, stage, big, n)
+    return _Stage(F, f, L, y0, np.zeros((0, 0)), np.zeros(0), rows, lo, hi, feasible, ok)
+
+
+@njit(cache=True, nogil=True)
+def _normal_equations(F, f, n):
+    """``H = FᵀF`` (padded with the slack block I to n) and ``g = −Fᵀf``: the stage's QP for other back-ends."""
+    nz = F.shape[1]
     H = np.zeros((n, n))
     g = np.zeros(n)
-    for i in range(nz):
-        y0[i] = z0[i]
-        for j in range(i + 1):
-            L[i, j] = Lz[i, j]
     for i in range(nz, n):
-        L[i, i] = 1.0
         H[i, i] = 1.0
-    for i in range(nz):  # H = FᵀF, g = −Fᵀf (for the other back-ends)
+    for i in range(nz):
         for j in range(i, nz):
             s = 0.0
             for k in range(F.shape[0]):
@@ -317,8 +330,7 @@ def _pose_stage(F, f, hard, own_G, own_h, own_c, state, stage, big):
         for k in range(F.shape[0]):
             s += F[k, i] * f[k]
         g[i] = -s
-    rows, lo, hi, feasible = _stage_rows(hard, own_G, own_h, own_c, state, stage, big, n)
-    return _Stage(F, f, L, y0, H, g, rows, lo, hi, feasible, ok)
+    return H, g
 
 
 @njit(cache=True, nogil=True)
@@ -416,7 +428,8 @@ def level_qp(tasks, own, hard, state, k, stage, settings):
     lv = _level(tasks, own, k)
     MZ, F, f = _objective(lv.M, lv.r, state, settings.eps, lv.mu)
     sq = _pose_stage(F, f, hard, lv.G, lv.h, lv.c, state, stage, settings.big)
-    return sq.H, sq.g, sq.rows, sq.lo, sq.hi, sq.feasible
+    H, g = _normal_equations(F, f, sq.L.shape[0])
+    return H, g, sq.rows, sq.lo, sq.hi, sq.feasible
 
 
 @njit(cache=True, nogil=True)

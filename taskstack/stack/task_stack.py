@@ -67,7 +67,8 @@ from .levels import Level, LevelReport, StackOutput, as_level
 
 MODES = ("strict", "soft")
 _EMPTY = np.zeros(0)
-_METHODS = {K.M_NONE: "none", K.M_CLOSED: "closed_form", K.M_COMPILED: DualActiveSetBackend.name}
+_METHODS = ("none", "closed_form", DualActiveSetBackend.name)  # by the kernel's method code
+_NO_LEVELS = np.zeros(0, dtype=np.int64)
 
 
 @dataclass
@@ -168,6 +169,8 @@ class TaskStack:
         self.statistics = StackStatistics()
         self._B: np.ndarray | None = None  # weighted task rows of every level, laid out by _plan
         self._layouts: dict[tuple, _Layout] = {}
+        self._soft_layouts: dict[int, np.ndarray] = {}
+        self._unit_level_weights = all(w == 1.0 for w in self.level_weights)
         self._no_rows = np.zeros((0, self.nv))
         self._x0 = np.zeros(self.nv)  # the compiled step never writes into its inputs
         self._eye = np.eye(self.nv)
@@ -377,23 +380,28 @@ class TaskStack:
 
     def _soft_problem(self, own, hard, finite) -> _Problem:
         """The soft QP as one level: rows √w_k (task rows of level k); own rows with slack weight w_k."""
-        keep = [bool(ok) and w > 0.0 for ok, w in zip(finite, self.level_weights)]
-        B = self._B * self._sqrt_level_weight[:, None]
-        r = self._r * self._sqrt_level_weight
-        for sl, ok in zip(self._slices, finite):
-            if not ok:  # a non-finite level is left out; the others are solved
-                B[sl] = 0.0
-                r[sl] = 0.0
-        parts = [(o[0], o[1], w, k) for k, (o, w, ok) in enumerate(zip(own, self.level_weights, keep))
-                 if ok and o[0].shape[0]]
-        if parts:
-            G = np.vstack([p[0] for p in parts])
-            h = np.concatenate([p[1] for p in parts])
-            w = np.concatenate([np.full(p[0].shape[0], p[2]) for p in parts])
-            own_level = np.concatenate([np.full(p[0].shape[0], p[3]) for p in parts])
+        if self._unit_level_weights and finite.all():
+            B, r = self._B, self._r  # √w_k = 1: the rows as they are (the kernel does not write into them)
         else:
-            G, h, w, own_level = self._no_rows, _EMPTY, _EMPTY, np.zeros(0, dtype=np.int64)
-        layout = np.array([[0, B.shape[0], 0, G.shape[0], 1, K.SLACK if G.shape[0] else K.HARD, 0]], dtype=np.int64)
+            B = self._B * self._sqrt_level_weight[:, None]
+            r = self._r * self._sqrt_level_weight
+            for sl, ok in zip(self._slices, finite):
+                if not ok:  # a non-finite level is left out; the others are solved
+                    B[sl] = 0.0
+                    r[sl] = 0.0
+        parts = [(o[0], o[1], w, k) for k, (o, w, ok) in enumerate(zip(own, self.level_weights, finite))
+                 if ok and w > 0.0 and o[0].shape[0]]
+        if not parts:
+            layout = self._soft_layouts.get(B.shape[0])
+            if layout is None:
+                layout = self._soft_layouts[B.shape[0]] = np.array([[0, B.shape[0], 0, 0, 1, K.HARD, 0]],
+                                                                   dtype=np.int64)
+            return _Problem(B, r, self._no_rows, _EMPTY, _EMPTY, hard, layout, _NO_LEVELS)
+        G = np.vstack([p[0] for p in parts])
+        h = np.concatenate([p[1] for p in parts])
+        w = np.concatenate([np.full(p[0].shape[0], p[2]) for p in parts])
+        own_level = np.concatenate([np.full(p[0].shape[0], p[3]) for p in parts])
+        layout = np.array([[0, B.shape[0], 0, G.shape[0], 1, K.SLACK, 0]], dtype=np.int64)
         return _Problem(B, r, G, h, w, hard, layout, own_level)
 
     # ----------------------------------------------------------- the level loop
@@ -499,38 +507,44 @@ class TaskStack:
     def _output(self, x, box_violation, rounding, report, slack, statuses, methods, fallbacks, problem, finite, terms,
                 ineqs, mode) -> StackOutput:
         B, r_all = self._B, self._r
-        if not finite.all():
+        all_finite = bool(finite.all())
+        if not all_finite:
             for sl, ok in zip(self._slices, finite):
                 if not ok:
                     B[sl] = 0.0
                     r_all[sl] = 0.0
         sq = K.level_squared_residuals(B, r_all, x, self._level_starts, self._level_stops).tolist()
-        level_slack = [0.0] * len(self.levels)
+        n_levels = len(self.levels)
         if slack.size:
-            per_level = np.zeros(len(self.levels))
+            per_level = np.zeros(n_levels)
             np.maximum.at(per_level, problem.own_level, slack)
             level_slack = per_level.tolist()
+        else:
+            level_slack = [0.0] * n_levels
         codes, method_codes, free = report.tolist()
+        strict = mode == "strict"
+        optimal = SolveStatus.OPTIMAL
         reports = []
+        status = optimal
         for k, lvl in enumerate(self.levels):
-            j = k if mode == "strict" else 0
-            status = statuses[j] if statuses is not None else SolveStatus.OPTIMAL
-            method = methods[j] if methods is not None and methods[j] else _METHODS[method_codes[j]]
+            j = k if strict else 0
+            if statuses is None:
+                lvl_status, method, n_fallbacks = optimal, _METHODS[method_codes[j]], 0
+            else:
+                lvl_status, n_fallbacks = statuses[j], fallbacks[j]
+                method = methods[j] or _METHODS[method_codes[j]]
             if codes[j] == K.SKIPPED or not finite[k]:
-                status, method = SolveStatus.NON_FINITE_INPUT, "none"
-            n_fallbacks = fallbacks[j] if fallbacks is not None else 0
+                lvl_status, method = SolveStatus.NON_FINITE_INPUT, "none"
             sq_k = sq[k] if finite[k] else math.nan
-            reports.append(LevelReport(lvl.name, status, math.sqrt(sq_k), level_slack[k], 0.5 * sq_k,
-                                       free[j] if mode == "strict" else self.nv, method, n_fallbacks))
+            reports.append(LevelReport(lvl.name, lvl_status, math.sqrt(sq_k), level_slack[k], 0.5 * sq_k,
+                                       free[j] if strict else self.nv, method, n_fallbacks))
+            if lvl_status is not optimal:
+                if status is optimal:
+                    status = lvl_status
+                if lvl_status is not SolveStatus.NON_FINITE_INPUT and (strict or k == 0):
+                    self.statistics.failures += 1
         if fallbacks is not None:
             self.statistics.fallbacks += sum(fallbacks)
-        status = SolveStatus.OPTIMAL
-        for rep in reports:
-            if rep.status is not SolveStatus.OPTIMAL:
-                if status is SolveStatus.OPTIMAL:
-                    status = rep.status
-                if rep.status is not SolveStatus.NON_FINITE_INPUT and (mode == "strict" or rep is reports[0]):
-                    self.statistics.failures += 1
-        if status is SolveStatus.OPTIMAL and not rounding:
+        if status is optimal and not rounding:
             status = SolveStatus.UNCERTIFIED  # the projection removed more than rounding
         return StackOutput(x, status, reports, terms, ineqs, mode, box_violation)
