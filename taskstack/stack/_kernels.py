@@ -250,8 +250,7 @@ def _stage_rows(hard, own_G, own_h, own_c, state, stage, big, n):
     nz = state.Z.shape[1]
     ms = own_G.shape[0]
     R1, l1, u1, ok1 = _rows_on_z(hard.C, hard.lower, hard.upper, state, big, n)
-    no_lower = np.full(state.LG.shape[0], -np.inf)
-    R2, l2, u2, ok2 = _rows_on_z(state.LG, no_lower, state.Lh, state, big, n)
+    R2, l2, u2, ok2 = _rows_on_z(state.LG, np.full(state.LG.shape[0], -np.inf), state.Lh, state, big, n)
     if stage == SLACK:
         GZ = matmul(own_G, state.Z)
         Gx = matvec(own_G, state.x_hat)
@@ -266,10 +265,10 @@ def _stage_rows(hard, own_G, own_h, own_c, state, stage, big, n):
         ok3 = True
     else:
         R3, l3, u3, ok3 = _rows_on_z(own_G, np.full(ms, -np.inf), own_h, state, big, n)
-    rows = np.concatenate((R1, R2, R3))
-    lo = np.concatenate((l1, l2, l3))
-    hi = np.concatenate((u1, u2, u3))
-    return rows, lo, hi, ok1 and ok2 and ok3
+    ok = ok1 and ok2 and ok3
+    if R2.shape[0] == 0 and R3.shape[0] == 0:
+        return R1, l1, u1, ok
+    return np.concatenate((R1, R2, R3)), np.concatenate((l1, l2, l3)), np.concatenate((u1, u2, u3)), ok
 
 
 class _Stage(NamedTuple):
@@ -433,16 +432,15 @@ def level_qp(tasks, own, hard, state, k, stage, settings):
 
 
 @njit(cache=True, nogil=True)
-def _apply(tasks, own, state, k, stage, y, lock, settings, report):
-    """Apply level k's certified stage solution y: ``x̂ + Z z``, the nullspace lock, the inequality locks."""
-    lv = _level(tasks, own, k)
+def _apply(lv, MZ, own, state, k, stage, y, lock, settings, report):
+    """Apply level k's certified stage solution y: ``x̂ + Z z``, the nullspace lock (of the level's rows on
+    the free basis, MZ), the inequality locks."""
     Z = state.Z
     nz = Z.shape[1]
     ms = lv.G.shape[0]
     x_new = state.x_hat + matvec(Z, y[:nz].copy())
     Z_new = Z
     if lock and lv.M.shape[0] > 0:
-        MZ = matmul(lv.M, Z)
         Z_new, _ = nullspace_basis(MZ, Z, settings.rank_tol * lv.mu)
     LG, Lh = state.LG, state.Lh
     if ms:
@@ -486,7 +484,7 @@ def finish_level(tasks, own, hard, state, k, stage, y, duals, lock, method, sett
         return False, state
     report.code[k] = DONE
     report.method[k] = method
-    return True, _apply(tasks, own, state, k, stage, y, lock, settings, report)
+    return True, _apply(lv, MZ, own, state, k, stage, y, lock, settings, report)
 
 
 @njit(cache=True, nogil=True)
@@ -551,7 +549,7 @@ def run_levels(tasks, own, hard, state, finite, entry, locks, k_from, stage_from
                 return k, stage, state
             report.method[k] = M_COMPILED
         report.code[k] = DONE
-        state = _apply(tasks, own, state, k, stage, y, locks[k], settings, report)
+        state = _apply(lv, MZ, own, state, k, stage, y, locks[k], settings, report)
         k += 1
         stage = entry[k] if k < K else HARD
     return K, HARD, state
@@ -625,33 +623,44 @@ def level_rows_finite(B, r, starts, stops):
     return out
 
 
-@njit(cache=True, nogil=True)
-def level_squared_residuals(B, r, x, starts, stops):
-    """``‖B_k x − r_k‖²`` for each level's block of rows ``starts[k]:stops[k]`` (task units², per level)."""
-    K = starts.shape[0]
-    out = np.zeros(K)
-    n = x.shape[0]
-    for k in range(K):
-        s = 0.0
-        for i in range(starts[k], stops[k]):
-            e = -r[i]
-            for j in range(n):
-                e += B[i, j] * x[j]
-            s += e * e
-        out[k] = s
-    return out
-
-
 # ----------------------------------------------------------------------------- the entry from Python
 #: Columns of the per-level ``layout`` matrix (int64, one row per level).
 L_TASK_START, L_TASK_STOP, L_OWN_START, L_OWN_STOP, L_FINITE, L_ENTRY, L_LOCK = range(7)
 
 
 @njit(cache=True, nogil=True)
+def project_onto_box(x, lower, upper, n_box):
+    """q̈ (rad/s²) projected onto the hard box rows ``lower ≤ q̈ ≤ upper``; returns ``(x, violation, rounding)``:
+    the largest move (rad/s²) and whether every move is within the certificate's tolerance (relative to
+    ``|x_i| + |bound| + 1``, as the certificate sizes a row). With two box terms or more (``n_box`` > 1), a
+    joint whose bounds do not intersect is left as solved."""
+    n = x.shape[0]
+    out = x.copy()
+    if lower.shape[0] == 0:
+        return out, 0.0, True
+    violation = 0.0
+    rounding = True
+    for i in range(n):
+        lo, hi = lower[i], upper[i]
+        if n_box > 1 and lo > hi:
+            continue
+        v = min(max(x[i], lo), hi)
+        move = abs(v - x[i])
+        if move > 0.0:
+            violation = max(violation, move)
+            if move > TOLERANCE * (abs(x[i]) + abs(v) + 1.0):
+                rounding = False
+        out[i] = v
+    return out, violation, rounding
+
+
+@njit(cache=True, nogil=True)
 def run(B, r, G, h, w, C, lower, upper, layout, eps, rank_tol, big, max_iter, compiled,
-        x_hat, Z, LG, Lh, widen, k_from, stage_from, report, slack):
-    """:func:`run_levels` called with flat arrays: numba types a namedtuple argument field by field on
-    every call (about twice the cost of the same arrays passed flat), so the structures are built here.
+        x_hat, Z, LG, Lh, widen, k_from, stage_from, report, slack, box_lower, box_upper, n_box, RB, Rr, level_rows,
+        squared):
+    """:func:`run_levels` called with flat arrays (numba types a namedtuple argument field by field on every
+    call, about twice the cost of the same arrays passed flat), then, once every level is done, the
+    projection onto the box rows and each level's squared residual.
 
     Args:
         B, r: Every level's weighted task rows and targets (:class:`TaskRows` without the bounds).
@@ -664,9 +673,14 @@ def run(B, r, G, h, w, C, lower, upper, layout, eps, rank_tol, big, max_iter, co
         k_from, stage_from: Where to start.
         report: (3, K) int64, rows code, method, free dimension (written).
         slack: Per own row, its slack (written).
+        box_lower, box_upper, n_box: The hard box rows' bounds (0 entries: none) and how many terms made them.
+        RB, Rr, level_rows: The rows whose residuals are reported, per reported level k the row bounds
+            ``level_rows[k]`` (the stack's levels: in soft mode they are not the one merged level).
+        squared: (K',) written: ``‖RB_k q̈ − Rr_k‖²`` per reported level at the projected q̈ (once done).
 
     Returns:
-        ``(k, stage, x_hat, Z, LG, Lh, widen)`` as :func:`run_levels` returns them.
+        ``(k, stage, x_hat, Z, LG, Lh, widen, x, violation, rounding)``: as :func:`run_levels` returns them,
+        and, if ``k`` = K, the projected q̈ with :func:`project_onto_box`'s violation and rounding flag.
     """
     tasks = TaskRows(B, r, layout[:, L_TASK_START].copy(), layout[:, L_TASK_STOP].copy())
     own = OwnRows(G, h, w, layout[:, L_OWN_START].copy(), layout[:, L_OWN_STOP].copy())
@@ -676,4 +690,16 @@ def run(B, r, G, h, w, C, lower, upper, layout, eps, rank_tol, big, max_iter, co
     rep = Report(report[0], report[1], report[2], slack)
     k, stage, s = run_levels(tasks, own, hard, state, layout[:, L_FINITE] != 0, layout[:, L_ENTRY].copy(),
                              layout[:, L_LOCK] != 0, k_from, stage_from, settings, rep)
-    return k, stage, s.x_hat, s.Z, s.LG, s.Lh, s.widen
+    if k < layout.shape[0]:
+        return k, stage, s.x_hat, s.Z, s.LG, s.Lh, s.widen, s.x_hat, 0.0, True
+    x, violation, rounding = project_onto_box(s.x_hat, box_lower, box_upper, n_box)
+    n = x.shape[0]
+    for j in range(level_rows.shape[0]):
+        total = 0.0
+        for i in range(level_rows[j, 0], level_rows[j, 1]):
+            e = -Rr[i]
+            for c in range(n):
+                e += RB[i, c] * x[c]
+            total += e * e
+        squared[j] = total
+    return k, stage, s.x_hat, s.Z, s.LG, s.Lh, s.widen, x, violation, rounding

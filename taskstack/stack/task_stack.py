@@ -254,21 +254,18 @@ class TaskStack:
             self._fill_rows(terms_by_level)
         own = [self._own_rows(lvl, computed, ineqs) for lvl in self.levels]
         hard, box = self._hard_rows(computed, ineqs)
-        if not K.inequality_rows_finite(hard.C, hard.lower, hard.upper):
+        if hard.C.shape[0] and not K.inequality_rows_finite(hard.C, hard.lower, hard.upper):
             # Safety rows are unknown: nothing can be trusted, every level reports it.
             nan = SolveStatus.NON_FINITE_INPUT
             reports = [LevelReport(lvl.name, nan, math.nan, 0.0, math.nan, 0) for lvl in self.levels]
             return StackOutput(np.zeros(self.nv), nan, reports, terms, ineqs, mode)
-        finite = K.level_rows_finite(self._B, self._r, self._level_starts, self._level_stops)
+        finite = K.level_rows_finite(self._B, self._r, self._level_starts, self._level_stops).tolist()
         for k, rows in enumerate(own):
             if not rows[2]:
                 finite[k] = False
         problem = self._strict_problem(own, hard, finite) if mode == "strict" else \
             self._soft_problem(own, hard, finite)
-        x, report, slack, statuses, methods, fallbacks = self._run(problem, mode)
-        x, box_violation, rounding = self._project(x, box)
-        return self._output(x, box_violation, rounding, report, slack, statuses, methods, fallbacks, problem, finite,
-                            terms, ineqs, mode)
+        return self._run(problem, mode, box, finite, terms, ineqs)
 
     # ----------------------------------------------------------- the rows of a step
     def _plan(self, terms_by_level) -> None:
@@ -289,6 +286,7 @@ class TaskStack:
             self._task_slices.append(task_slices)
         self._level_starts = np.array([sl.start for sl in self._slices], dtype=np.int64)
         self._level_stops = np.array([sl.stop for sl in self._slices], dtype=np.int64)
+        self._level_rows = np.ascontiguousarray(np.stack([self._level_starts, self._level_stops], axis=1))
         self._layouts = {}
         # Soft mode's row weights: √w_k on every row of level k.
         self._sqrt_level_weight = np.concatenate(
@@ -380,7 +378,7 @@ class TaskStack:
 
     def _soft_problem(self, own, hard, finite) -> _Problem:
         """The soft QP as one level: rows √w_k (task rows of level k); own rows with slack weight w_k."""
-        if self._unit_level_weights and finite.all():
+        if self._unit_level_weights and all(finite):
             B, r = self._B, self._r  # √w_k = 1: the rows as they are (the kernel does not write into them)
         else:
             B = self._B * self._sqrt_level_weight[:, None]
@@ -405,27 +403,25 @@ class TaskStack:
         return _Problem(B, r, G, h, w, hard, layout, own_level)
 
     # ----------------------------------------------------------- the level loop
-    def _run(self, problem: _Problem, mode: str):
-        """Levels through the compiled step; a level it cannot settle goes to its back-end's methods.
-
-        Returns ``(q̈, report, slack, statuses, methods, fallbacks)``; the last three are None when every
-        level was settled in the compiled call (then the report's codes say everything).
-        """
+    def _run(self, problem: _Problem, mode: str, box, finite, terms, ineqs) -> StackOutput:
+        """Levels through the compiled step; a level it cannot settle goes to its back-end's methods."""
         layout = problem.layout
         n_levels = layout.shape[0]
         backends = self._level_backends(mode, n_levels)
         compiled = self._compiled
         report = np.zeros((3, n_levels), dtype=np.int64)
         slack = np.zeros(problem.G.shape[0])
+        squared = np.empty(len(self.levels))
         hard = problem.hard
+        box_lo, box_hi, n_box = box if box is not None else (_EMPTY, _EMPTY, 0)
         x_hat, Z, LG, Lh, widen = self._x0, self._eye, self._no_rows, _EMPTY, False
         k, stage = 0, int(layout[0, K.L_ENTRY])
         statuses = methods = fallbacks = None
         while True:
-            k, stage, x_hat, Z, LG, Lh, widen = K.run(
+            k, stage, x_hat, Z, LG, Lh, widen, x, violation, rounding = K.run(
                 problem.B, problem.r, problem.G, problem.h, problem.w, hard.C, hard.lower, hard.upper, layout,
                 self.epsilon, self.rank_tol, INF, self._max_iter, compiled, x_hat, Z, LG, Lh, widen, k, stage,
-                report, slack)
+                report, slack, box_lo, box_hi, n_box, self._B, self._r, self._level_rows, squared)
             if k == n_levels:
                 break
             if statuses is None:
@@ -438,10 +434,9 @@ class TaskStack:
                 continue
             statuses[k], methods[k], fallbacks[k] = res.status, res.method, res.fallbacks
             k += 1
-            if k == n_levels:
-                break
-            stage = int(layout[k, K.L_ENTRY])
-        return x_hat, report, slack, statuses, methods, fallbacks
+            stage = int(layout[k, K.L_ENTRY]) if k < n_levels else K.HARD
+        return self._output(x, violation, rounding, report, slack, squared, statuses, methods, fallbacks, problem,
+                            finite, terms, ineqs, mode)
 
     def _level_backends(self, mode: str, n_levels: int) -> list[QPBackend]:
         """One persistent back-end per strict level (warm starts stay meaningful), one for the soft QP; sets
@@ -487,33 +482,9 @@ class TaskStack:
             return None, state  # no method settled the hard-first QP: the slack QP decides
         return res, state
 
-    @staticmethod
-    def _project(x: np.ndarray, box) -> tuple[np.ndarray, float, bool]:
-        """q̈ projected onto the hard box rows, the largest violation that removed (rad/s²), and whether
-        every component's violation is within the certificate's tolerance (relative to ``|q̈_i| + |bound| + 1``,
-        as the certificate measures a row)."""
-        if box is None:
-            return x, 0.0, True
-        lo, hi, n_box = box
-        clipped = np.minimum(np.maximum(x, lo), hi)
-        if n_box > 1:  # two box terms may not intersect: leave those joints as solved
-            clipped = np.where(lo <= hi, clipped, x)
-        moved = np.abs(clipped - x)
-        if not x.size or not moved.any():
-            return clipped, 0.0, True
-        size = np.abs(x) + np.abs(clipped) + 1.0
-        return clipped, float(moved.max()), bool(np.all(moved <= TOLERANCE * size))
-
-    def _output(self, x, box_violation, rounding, report, slack, statuses, methods, fallbacks, problem, finite, terms,
-                ineqs, mode) -> StackOutput:
-        B, r_all = self._B, self._r
-        all_finite = bool(finite.all())
-        if not all_finite:
-            for sl, ok in zip(self._slices, finite):
-                if not ok:
-                    B[sl] = 0.0
-                    r_all[sl] = 0.0
-        sq = K.level_squared_residuals(B, r_all, x, self._level_starts, self._level_stops).tolist()
+    def _output(self, x, box_violation, rounding, report, slack, squared, statuses, methods, fallbacks, problem,
+                finite, terms, ineqs, mode) -> StackOutput:
+        sq = squared.tolist()
         n_levels = len(self.levels)
         if slack.size:
             per_level = np.zeros(n_levels)
@@ -533,9 +504,9 @@ class TaskStack:
             else:
                 lvl_status, n_fallbacks = statuses[j], fallbacks[j]
                 method = methods[j] or _METHODS[method_codes[j]]
+            sq_k = sq[k]
             if codes[j] == K.SKIPPED or not finite[k]:
-                lvl_status, method = SolveStatus.NON_FINITE_INPUT, "none"
-            sq_k = sq[k] if finite[k] else math.nan
+                lvl_status, method, sq_k = SolveStatus.NON_FINITE_INPUT, "none", math.nan
             reports.append(LevelReport(lvl.name, lvl_status, math.sqrt(sq_k), level_slack[k], 0.5 * sq_k,
                                        free[j] if strict else self.nv, method, n_fallbacks))
             if lvl_status is not optimal:
