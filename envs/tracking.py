@@ -1,22 +1,45 @@
 """Low-level loop: the QP's q̈ executed in PyBullet by computed torque (environment issue, item 2).
 
-Each control step reads the *measured* PyBullet state, asks the taskstack
-controller for q̈, and integrates joint references with the same
-semi-implicit Euler the QP bounds assume (``v_ref⁺ = v_ref + δt q̈``,
-``q_ref⁺ = q_ref ⊕ δt v_ref⁺``). During the control step's physics substeps
-the torque is computed from the current measured state::
+Each control step reads the *measured* PyBullet state (q, v), asks the
+taskstack controller for q̈, and holds q̈ over the control step's ``n``
+physics substeps of ``h`` s. The joint references are the trajectory that
+constant q̈ produces from the measured state under PyBullet's own
+semi-implicit Euler substeps, after k substeps::
 
-    τ = RNEA(q, v, q̈ + K_p (q_ref ⊖ q) + K_d (v_ref − v))        (N·m)
+    v_ref,k = v + k h q̈,      q_ref,k = q + k h v + ½ k (k + 1) h² q̈        (rad/s, rad)
 
-i.e. inverse dynamics of the commanded acceleration plus a joint PD on the
-integrated references, on the same URDF as PyBullet's model. References are
-held inside the URDF position limits (at rest there), so that a reference
-cannot wind up against a joint stop. The joint
-tracking error ``‖q_ref − q‖∞`` (rad) is logged. With ``control="position"``
-the references go to PyBullet's position motors instead (no feed-forward).
+(the world's joints are 1-DoF, so q is a vector space). At every substep the
+torque is computed from the current measured state (q_m, v_m) and the
+reference at the same instant::
+
+    τ = RNEA(q_m, v_m, q̈ + K_p (q_ref,k ⊖ q_m) + K_d (v_ref,k − v_m))        (N·m)
+
+i.e. inverse dynamics of the commanded acceleration on the same URDF as
+PyBullet's model, plus a joint PD that only corrects what the model misses
+(with an exact model it is zero: the reference *is* the simulated motion).
+
+Why from the measured state: the QP's joint bounds (DESIGN.md 2.5,
+:class:`taskstack.JointBounds`) are computed at the measured state, so they
+bound the motion that starts there. References integrated from the previous
+*reference* instead drift from the measured state (a contact, a saturated
+torque, a phase switch); the PD then pulls the arm towards a reference the
+bounds never saw, and the measured joint speeds exceeded their limits by up
+to 3.6× without any contact (and positions their limits). A reference
+restarted at the measured state cannot wind up against a joint stop either.
+
+The joint tracking error ``‖q_ref,n ⊖ q‖∞`` (rad), read at the start of the
+next control step, is how far one control period ended from where its q̈
+should have taken the arm. With ``control="position"`` the references of the
+end of each substep go to PyBullet's position motors instead (no feed-forward).
+
+Every substep ends with a reading of the measured state; :class:`LimitExcess`
+records the largest joint speed ratio ``max_i |v_i| / v_max,i`` and the
+largest excess of a joint position beyond its URDF limits over the control
+step's substeps.
 
 :class:`JointTargetController` is the QP-free controller of the joint action
-mode: a critically damped joint PD towards a target, executed the same way.
+mode: a critically damped joint PD towards a target, its q̈ kept inside the
+same joint bounds as the QP's, executed the same way.
 """
 
 from __future__ import annotations
@@ -33,6 +56,47 @@ from taskstack.solvers.backends import SolveStatus
 
 #: How references are executed: computed torque, or PyBullet's position motors.
 CONTROL_MODES = ("torque", "position")
+
+
+class LimitExcess(NamedTuple):
+    """How far measured joint states went beyond the URDF limits (the largest over the states seen).
+
+    Attributes:
+        speed_ratio: ``max_i |v_i| / v_max,i`` (unitless; ≤ 1 within the velocity limits).
+        position_excess_rad: ``max_i max(q_i − q_upper,i, q_lower,i − q_i, 0)`` (rad; 0 within the limits).
+    """
+
+    speed_ratio: float
+    position_excess_rad: float
+
+    def worst(self, other: "LimitExcess") -> "LimitExcess":
+        """The entry-wise larger of two excesses."""
+        return LimitExcess(max(self.speed_ratio, other.speed_ratio),
+                           max(self.position_excess_rad, other.position_excess_rad))
+
+
+class JointLimits:
+    """URDF joint limits of a robot and the :class:`LimitExcess` of measured states against them.
+
+    Args:
+        robot: The taskstack robot (1-DoF joints: q and v have the same size).
+
+    Raises:
+        InvalidParameterError: a velocity limit that is not finite and > 0 (no ratio to report).
+    """
+
+    def __init__(self, robot):
+        self.lower = robot.lower_position_limit
+        self.upper = robot.upper_position_limit
+        self.velocity = robot.velocity_limit
+        if not np.all(np.isfinite(self.velocity) & (self.velocity > 0)):
+            raise InvalidParameterError(f"robot {robot.name!r} needs finite velocity limits > 0 (rad/s), "
+                                        f"its URDF has {self.velocity}")
+
+    def excess(self, q, v) -> LimitExcess:
+        """:class:`LimitExcess` of one measured state (q in rad, v in rad/s)."""
+        beyond = max(float(np.max(q - self.upper)), float(np.max(self.lower - q)), 0.0)
+        return LimitExcess(float(np.max(np.abs(v) / self.velocity)), beyond)
 
 
 class ComputedTorque:
@@ -65,22 +129,30 @@ class JointTargetOutput(NamedTuple):
 
 
 class JointTargetController:
-    """QP-free joint controller: ``q̈ = k_p (q_target ⊖ q) − k_d v`` from the measured state.
+    """QP-free joint controller: ``q̈ = clip(k_p (q_target ⊖ q) − k_d v, l(q, v), u(q, v))`` from the measured state.
 
-    The baseline of the joint action mode: no task terms, no constraints but
-    the target's own bounds (the caller keeps targets inside the limits).
+    The baseline of the joint action mode: no task terms. The PD's q̈ is
+    clipped into the box ``l ≤ q̈ ≤ u`` of ``bounds`` (a
+    :class:`taskstack.JointBounds`: acceleration, velocity and braking
+    position bounds, DESIGN.md 2.5) at the measured state: the solution of
+    ``min ‖q̈ − q̈_PD‖²`` subject to that box (its rows are independent), i.e.
+    the same hard joint bounds as the QP of the references mode. Without
+    them a PD pressed against the floor by a target beyond it winds up
+    torque and whips the arm off at several times its speed limits.
 
     Args:
         robot: The taskstack robot.
         target: Initial joint target (rad).
         kp: Stiffness (1/s²), default 25 (5 rad/s bandwidth, as the reach task's gain).
         kd: Damping (1/s), default ``2 √kp`` (critically damped).
+        bounds: The joint bounds (its ``dt`` the control period); ``None``: none (the PD alone).
     """
 
-    def __init__(self, robot, target, kp: float = 25.0, kd: float | None = None):
+    def __init__(self, robot, target, kp: float = 25.0, kd: float | None = None, bounds=None):
         self.robot = robot
         self.kp = as_scalar("kp", kp, minimum=0.0)
         self.kd = 2.0 * np.sqrt(self.kp) if kd is None else as_scalar("kd", kd, minimum=0.0)
+        self.bounds = bounds
         self.set_target(target)
 
     def set_target(self, target) -> None:
@@ -89,8 +161,12 @@ class JointTargetController:
 
     def step(self, q, v) -> JointTargetOutput:
         """q̈ (rad/s²) at the measured (q, v)."""
-        err = pin.difference(self.robot.model, np.asarray(q, dtype=float), self.target)
-        return JointTargetOutput(self.kp * err - self.kd * np.asarray(v, dtype=float), SolveStatus.OPTIMAL)
+        q, v = np.asarray(q, dtype=float), np.asarray(v, dtype=float)
+        qdd = self.kp * pin.difference(self.robot.model, q, self.target) - self.kd * v
+        if self.bounds is not None:
+            lower, upper = self.bounds.bounds(q, v)
+            qdd = np.minimum(np.maximum(qdd, lower), upper)
+        return JointTargetOutput(qdd, SolveStatus.OPTIMAL)
 
 
 @dataclass
@@ -103,6 +179,10 @@ class PyBulletRun:
     qdd: np.ndarray
     tracking_error: np.ndarray
     status: list = field(default_factory=list)
+    #: Per control step, the largest ``max_i |v_i| / v_max,i`` over its substeps (unitless).
+    speed_ratio: np.ndarray | None = None
+    #: Per control step, the largest excess of a joint position beyond its URDF limits over its substeps (rad).
+    position_excess: np.ndarray | None = None
 
     @property
     def solver_failures(self) -> int:
@@ -111,9 +191,11 @@ class PyBulletRun:
 
 
 class TrackedExecution:
-    """Executes controller steps in a :class:`envs.world.PyBulletWorld` by computed torque.
+    """Executes controller steps in a :class:`envs.world.PyBulletWorld` by computed torque (module docstring).
 
-    Holds the integrated joint references; :meth:`control_step` runs one control period.
+    :meth:`control_step` runs one control period from the measured state; afterwards ``q_ref``,
+    ``v_ref`` hold the references of the period's end and :attr:`last_excess` the
+    :class:`LimitExcess` of the measured states after each of its substeps.
 
     Args:
         controller: A taskstack controller on ``world.robot`` (``step(q, v)`` → output with ``qdd``).
@@ -122,6 +204,10 @@ class TrackedExecution:
         tracker: A :class:`ComputedTorque`; default one with its default gains.
         control: ``"torque"`` (computed torque, default) or ``"position"`` (PyBullet position motors
             on the references).
+
+    Raises:
+        InvalidParameterError: an unknown ``control``, or a robot without finite velocity limits.
+        ValueError: a ``control_dt`` that is not a multiple of the physics step.
     """
 
     def __init__(self, controller, world, control_dt: float = 0.01, tracker: ComputedTorque | None = None,
@@ -136,8 +222,12 @@ class TrackedExecution:
         if self.substeps < 1 or abs(self.substeps * world.time_step - self.control_dt) > 1e-9:
             raise ValueError(f"control_dt={control_dt} s must be a multiple of the physics step {world.time_step} s")
         self.tracker = ComputedTorque(world.robot) if tracker is None else tracker
-        self._lower = world.robot.lower_position_limit
-        self._upper = world.robot.upper_position_limit
+        self.limits = JointLimits(world.robot)
+        # Substep k = 0..n of a period: time k h (s) and the position weight ½ k (k + 1) h² (s²) of q̈.
+        h = world.time_step
+        k = np.arange(self.substeps + 1, dtype=float)
+        self._t = k * h
+        self._t2 = 0.5 * k * (k + 1.0) * h * h
         self.reset(world.measured_state()[0])
 
     def reset(self, q0) -> None:
@@ -145,34 +235,36 @@ class TrackedExecution:
         self.world.reset(q0)
         self.q_ref = np.asarray(q0, dtype=float).copy()
         self.v_ref = np.zeros(self.world.robot.nv)
+        #: :class:`LimitExcess` of the last control period's substeps (of the reset state after a reset).
+        self.last_excess = self.limits.excess(*self.world.measured_state())
 
     def tracking_error(self, q) -> float:
         """‖q_ref ⊖ q‖∞ (rad)."""
         return float(np.abs(pin.difference(self.world.robot.model, q, self.q_ref)).max())
 
+    def references(self, q, v, qdd, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(q_ref,k, v_ref,k): where constant ``qdd`` takes the state (q, v) in k physics substeps (rad, rad/s)."""
+        return q + self._t[k] * v + self._t2[k] * qdd, v + self._t[k] * qdd
+
     def control_step(self, q, v):
-        """One control period from the measured (q, v): solve, integrate references, run the substeps."""
-        model, world, dt = self.world.robot.model, self.world, self.control_dt
+        """One control period from the measured (q, v): solve, then run the substeps on the references."""
+        world, torque = self.world, self.control == "torque"
+        q, v = np.asarray(q, dtype=float), np.asarray(v, dtype=float)
         out = self.controller.step(q, v)
-        v_next = self.v_ref + dt * out.qdd
-        q_next = pin.integrate(model, self.q_ref, dt * v_next)
-        # Anti-windup: PyBullet stops a joint at its URDF limit; a reference integrated past it would make
-        # the PD push ever harder into the stop. Hold the reference at the limit, at rest there.
-        over = (q_next > self._upper) | (q_next < self._lower)
-        if over.any():
-            q_next = np.clip(q_next, self._lower, self._upper)
-            v_next = np.where(over, 0.0, v_next)
-        dq, dv = q_next - self.q_ref, v_next - self.v_ref  # the world's joints are 1-DoF: q is a vector space
-        for i in range(self.substeps):
-            s = (i + 1) / self.substeps
-            q_i, v_i = self.q_ref + s * dq, self.v_ref + s * dv
-            if self.control == "torque":
-                qm, vm = world.measured_state()
-                world.apply_torques(self.tracker.torque(qm, vm, q_i, v_i, out.qdd))
+        qdd = out.qdd
+        qm, vm = world.measured_state()
+        excess = LimitExcess(0.0, 0.0)
+        for k in range(self.substeps):
+            if torque:
+                q_k, v_k = self.references(q, v, qdd, k)
+                world.apply_torques(self.tracker.torque(qm, vm, q_k, v_k, qdd))
             else:
-                world.apply_position_targets(q_i, v_i)
+                world.apply_position_targets(*self.references(q, v, qdd, k + 1))
             world.step()
-        self.q_ref, self.v_ref = q_next, v_next
+            qm, vm = world.measured_state()
+            excess = excess.worst(self.limits.excess(qm, vm))
+        self.q_ref, self.v_ref = self.references(q, v, qdd, self.substeps)
+        self.last_excess = excess
         return out
 
 
@@ -193,7 +285,7 @@ def run_in_pybullet(controller, world, q0, *, duration: float, control_dt: float
     execution.reset(q0)
     n = int(round(duration / execution.control_dt))
     log = PyBulletRun(np.arange(n) * execution.control_dt, np.empty((n, robot.nq)), np.empty((n, robot.nv)),
-                      np.empty((n, robot.nv)), np.empty(n))
+                      np.empty((n, robot.nv)), np.empty(n), speed_ratio=np.empty(n), position_excess=np.empty(n))
     for k in range(n):
         q, v = world.measured_state()
         if before_step is not None:
@@ -201,5 +293,6 @@ def run_in_pybullet(controller, world, q0, *, duration: float, control_dt: float
         log.tracking_error[k] = execution.tracking_error(q)
         out = execution.control_step(q, v)
         log.q[k], log.v[k], log.qdd[k] = q, v, out.qdd
+        log.speed_ratio[k], log.position_excess[k] = execution.last_excess
         log.status.append(out.status)
     return log

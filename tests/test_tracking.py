@@ -65,28 +65,32 @@ def test_control_period_must_be_a_multiple_of_the_physics_step(panda):
 
 
 class _PushPast:
-    """A controller that keeps accelerating joint 2 towards (and past) its upper limit, as a QP at a stop would."""
+    """A controller that keeps accelerating joint 2 towards (and past) its upper limit, as a QP at a stop would,
+    and holds the other joints where they started with a joint PD (k_p = 25 1/s², critically damped): the loop
+    is closed by the controller, from the measured state."""
 
-    def __init__(self, nv: int):
-        self.qdd = np.zeros(nv)
-        self.qdd[1] = 4.0
+    def __init__(self, q_hold):
+        self.q_hold = np.asarray(q_hold, dtype=float)
 
     def step(self, q, v):
         from envs.tracking import JointTargetOutput
 
-        return JointTargetOutput(self.qdd.copy(), ts.SolveStatus.OPTIMAL)
+        qdd = 25.0 * (self.q_hold - q) - 10.0 * np.asarray(v)
+        qdd[1] = 4.0
+        return JointTargetOutput(qdd, ts.SolveStatus.OPTIMAL)
 
 
 def test_references_do_not_wind_up_past_a_joint_stop(panda):
-    """PyBullet stops the joint at its URDF limit: the integrated reference is held there at rest, so the
-    tracking error stays small instead of growing step after step (and the PD does not push into the stop)."""
+    """PyBullet stops the joint at its URDF limit: the references restart at the measured state every control
+    step, so the tracking error stays at one period's travel (½ q̈ δt²) instead of growing step after step
+    (and the PD does not push ever harder into the stop)."""
     from envs.tracking import TrackedExecution
 
     world = PyBulletWorld(panda, floor=False)
     try:
-        execution = TrackedExecution(_PushPast(panda.nv), world, control_dt=0.05)
         q0 = Q0["panda"].copy()
         q0[1] = panda.upper_position_limit[1] - 0.2
+        execution = TrackedExecution(_PushPast(q0), world, control_dt=0.05)
         execution.reset(q0)
         errors = []
         for _ in range(40):  # 2 s: the push reaches the stop after about 0.3 s
@@ -96,7 +100,53 @@ def test_references_do_not_wind_up_past_a_joint_stop(panda):
         q, _ = world.measured_state()
     finally:
         world.close()
-    assert execution.q_ref[1] == pytest.approx(panda.upper_position_limit[1])
-    assert execution.v_ref[1] == 0.0
     assert q[1] == pytest.approx(panda.upper_position_limit[1], abs=0.02)
-    assert max(errors[-20:]) < 0.02
+    one_period = 0.5 * 4.0 * 0.05 ** 2  # rad: how far the pushed reference runs past the stop in one period
+    assert max(errors[-20:]) < one_period + 2e-3
+    assert errors[-1] <= max(errors[-20:-10]) + 1e-4  # not growing
+
+
+def test_references_are_the_constant_acceleration_motion_of_the_physics_substeps(panda, rng):
+    """The references after k substeps equal k steps of PyBullet's semi-implicit Euler with constant q̈
+    (``v += h q̈; q += h v``) from the given state, iterated independently here."""
+    from envs.tracking import TrackedExecution
+
+    world = PyBulletWorld(panda, floor=False, time_step=0.005)
+    try:
+        execution = TrackedExecution(_PushPast(Q0["panda"]), world, control_dt=0.05)
+        for _ in range(5):
+            q = panda.random_configuration(rng, margin=0.1)
+            v, qdd = rng.uniform(-1, 1, panda.nv), rng.uniform(-10, 10, panda.nv)
+            qk, vk = q.copy(), v.copy()
+            for k in range(execution.substeps + 1):
+                q_ref, v_ref = execution.references(q, v, qdd, k)
+                np.testing.assert_allclose(q_ref, qk, atol=1e-12)
+                np.testing.assert_allclose(v_ref, vk, atol=1e-12)
+                vk = vk + world.time_step * qdd
+                qk = qk + world.time_step * vk
+    finally:
+        world.close()
+
+
+def test_references_restart_at_the_measured_state_after_a_disturbance(panda):
+    """A disturbance (the state is moved by 0.1 rad and given 1 rad/s) does not leave the references behind: the
+    next control period starts from the measured state, and the period ends where its q̈ should have taken the
+    arm (tracking error well below the disturbance) — an exact model leaves almost nothing to correct."""
+    from envs.tracking import TrackedExecution
+
+    stack = ts.TaskStack(panda, [ts.PostureTask(panda, Q0["panda"], kp=25.0)], hard=[ts.JointBounds(panda, 0.05)])
+    world = PyBulletWorld(panda, floor=False, time_step=0.005)
+    try:
+        execution = TrackedExecution(stack, world, control_dt=0.05)
+        execution.reset(Q0["panda"])
+        for _ in range(3):
+            execution.control_step(*world.measured_state())
+        world.reset(Q0["panda"] + 0.1, np.ones(panda.nv))  # the push
+        q, v = world.measured_state()
+        out = execution.control_step(q, v)
+        qm, vm = world.measured_state()
+    finally:
+        world.close()
+    assert execution.tracking_error(qm) < 2e-3
+    np.testing.assert_allclose(execution.v_ref, v + 0.05 * out.qdd, atol=1e-12)
+    assert np.abs(vm - execution.v_ref).max() < 0.05
