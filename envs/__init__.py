@@ -3,7 +3,8 @@
 * :mod:`envs.world` — the thin PyBullet wrapper (robot from the same URDF as
   taskstack's model, torque or position control, obstacle markers, headless rendering);
 * :mod:`envs.tracking` — computed-torque execution of the QP's q̈ from the
-  measured state;
+  measured state, and the measured joint-limit excess of every physics substep;
+* :mod:`envs.torque_limits` — the URDF effort limits as hard rows on q̈;
 * :mod:`envs.scenes` — scenarios and per-episode scene sampling (pure numpy);
 * :mod:`envs.core` — :class:`~envs.core.TaskStackEnv`, every registered id:
   the agent picks references and switches, the QP reaches.

@@ -18,9 +18,13 @@ dynamics at 200 Hz (5 ms), the QP at 20 Hz (50 ms), 2 control steps per env
 step, so ``env.unwrapped.dt`` = 0.1 s of simulated time per step. The QP rate
 is the throughput knob: ``control_dt=0.02, control_steps=5`` runs it at 50 Hz
 for about 2× the wall time per env step (``scripts/bench_env.py`` measures both). With ``control="torque"`` (default) the torque is
-computed torque from the QP's q̈ plus a joint PD on the integrated
-references; ``control="position"`` hands the references to PyBullet's
-position motors instead.
+computed torque from the QP's q̈ plus a joint PD on references restarted at
+the measured state every control step (the motion the QP's bounds were
+computed for); ``control="position"`` hands the references to PyBullet's
+position motors instead. Every stack has two hard terms: the joint bounds
+(:class:`taskstack.JointBounds`: position with braking, velocity,
+acceleration) and the torque limits (:class:`envs.torque_limits.TorqueLimits`:
+the q̈ the URDF efforts can deliver).
 
 **Action** (``action_mode="references"``, the default): a flat
 ``Box(-1, 1)`` of
@@ -38,9 +42,11 @@ position motors instead.
       Avoid:       "avoid>reach>gaze", "avoid>gaze>reach", "gaze>avoid>reach"
 
 ``action_mode="joint"`` bypasses the QP: the action is a bounded joint
-position target change, ``Δq = JOINT_STEP · a`` (rad) per env step, tracked by
-the same computed-torque loop (the RL baseline without the task stack).
-Out-of-range actions are clipped; NaN/inf or a wrong shape raise ``ValueError``.
+position target change, ``Δq = JOINT_STEP · a`` (rad) per env step, reached by
+a joint PD whose q̈ is clipped into the same joint bounds and tracked by the
+same computed-torque loop (the RL baseline without the task stack).
+Out-of-range actions are clipped; NaN/inf or a wrong shape raise ``ValueError``,
+entries that are not real numbers (complex, bool, strings) ``TypeError``.
 
 **Observation**: ``Dict(observation, achieved_goal, desired_goal)``. The
 ``observation`` vector is hand position (m) and velocity (m/s), q (rad),
@@ -62,18 +68,41 @@ get consistent rewards.
 **Episodes** terminate on success (hand within ``distance_threshold`` of the
 goal and slower than ``success_speed``, and, with gaze, the gaze error below
 ``gaze_threshold_deg``) or on a
-collision (robot–obstacle distance ≤ 0), and truncate at the registered
-``max_episode_steps`` (50 steps = 5 s).
+collision (robot–obstacle distance ≤ 0, or a moving link touching the floor),
+and truncate at the registered ``max_episode_steps`` (50 steps = 5 s).
 
-**Info**: ``reach_error_m``, ``hand_speed_m_s``, ``gaze_error_deg``, ``min_distance_m``,
-``collision``, ``qp_status`` (per level, the worst status of the step),
-``phase``, ``tracking_error_rad``, ``is_success``.
+**Info** (the state at the end of the step unless said otherwise):
+
+* ``reach_error_m`` (m), ``hand_speed_m_s`` (m/s), ``gaze_error_deg`` (deg; 0 without gaze),
+  ``min_distance_m`` (smallest robot–obstacle distance, m; 1000 without obstacles);
+* ``collision`` (bool: robot–obstacle distance ≤ 0 or a floor contact, at a control step of the
+  episode so far), ``floor_collision`` (bool: the floor part of it);
+* ``qp_status`` (per level, the worst status of the step's control steps), ``phase``;
+* ``tracking_error_rad``: ‖q_ref ⊖ q‖∞ (rad), how far the last control period ended from where
+  its q̈ should have taken the arm (:mod:`envs.tracking`);
+* ``joint_speed_ratio_max`` (unitless): the largest ``|v_i| / v_max,i`` over the joints and over
+  the measured states after every physics substep of the step (≤ 1 within the URDF velocity
+  limits; at reset, that of the reset state);
+* ``joint_position_excess_rad`` (rad): the largest distance of a joint beyond its URDF position
+  limits over the same substeps (0 within the limits);
+* ``is_success``.
 
 Obstacles are collision-free marker bodies in PyBullet: the QP keeps the arm
 away from them, and a collision is measured (fcl distance ≤ 0), not simulated.
+The floor is a marker for the robot too (:mod:`envs.world`): the QP does not
+know it, and touching it ends the episode as a collision.
+
+**Bad input** raises at the call that takes it: a keyword argument of the wrong type
+(``TypeError``) or value (``ValueError``, the valid choices listed; an unknown ``solver``
+:class:`taskstack.UnknownSolverError`), a bad action (above); ``step`` before the first
+``reset`` raises ``gymnasium.error.ResetNeeded`` (also unwrapped), and ``reset``, ``step``,
+``render`` after ``close`` raise ``gymnasium.error.ClosedEnvironmentError``.
 """
 
 from __future__ import annotations
+
+import math
+import numbers
 
 import gymnasium as gym
 import numpy as np
@@ -82,9 +111,11 @@ from gymnasium import spaces
 
 import taskstack as ts
 from taskstack.collision import CollisionDistance, Obstacle
+from taskstack.solvers import QPBackend
 
 from .scenes import ROBOT_SETUPS, SCENARIOS, SceneSample, panel_size, sample_scene
-from .tracking import CONTROL_MODES, JointTargetController, TrackedExecution
+from .tracking import CONTROL_MODES, JointTargetController, LimitExcess, TrackedExecution
+from .torque_limits import TorqueLimits
 from .world import PyBulletWorld
 
 ACTION_MODES = ("references", "joint")
@@ -113,6 +144,8 @@ COLLISION_PENALTY = 100.0
 POSTURE_WEIGHT = 1e-6
 #: Smallest robot–obstacle distance (m) at the start configuration (scenes closer are redrawn).
 START_CLEARANCE = 0.08
+#: Search radius (m) of the floor-contact check (:meth:`envs.world.PyBulletWorld.floor_distance`).
+FLOOR_SEARCH = 0.01
 #: Safety and influence distances (m) of the avoidance term (DESIGN.md 2.6).
 SAFETY_DISTANCE = 0.05
 INFLUENCE_DISTANCE = 0.15
@@ -128,14 +161,82 @@ def check_action(action, space: spaces.Box) -> np.ndarray:
     """``action`` as float64 clipped into ``space``'s bounds.
 
     Raises:
+        TypeError: entries that are not real numbers (complex, bool, strings, objects): a complex
+            action would otherwise lose its imaginary part silently.
         ValueError: a shape other than ``space.shape``, or a NaN/inf entry (the message shows the action).
     """
-    action = np.asarray(action, dtype=np.float64)
+    raw = np.asarray(action)
+    if raw.dtype.kind not in "fiu":
+        raise TypeError(f"action must hold real numbers (float or int), got dtype {raw.dtype}: {action!r}")
+    action = raw.astype(np.float64)
     if action.shape != space.shape:
         raise ValueError(f"action must have shape {space.shape}, got {action.shape}")
     if not np.all(np.isfinite(action)):
         raise ValueError(f"action must be finite, got {action}")
     return np.clip(action, space.low, space.high)
+
+
+def _check_positive(name: str, value, unit: str, allow_zero: bool = False) -> float:
+    """``value`` as a float, a finite real number > 0 (≥ 0 with ``allow_zero``) in ``unit``.
+
+    Raises:
+        TypeError: not a real number (a bool is not one here).
+        ValueError: not finite, or out of range.
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a real number ({unit}), got {value!r}")
+    value = float(value)
+    if not (math.isfinite(value) and (value >= 0 if allow_zero else value > 0)):
+        raise ValueError(f"{name} must be finite and {'>=' if allow_zero else '>'} 0 ({unit}), got {value!r}")
+    return value
+
+
+def _check_count(name: str, value) -> int:
+    """``value`` as a positive int (integral floats such as 2.0 accepted, bools not).
+
+    Raises:
+        TypeError: not a number; ValueError: not a positive integer.
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a positive integer, got {value!r}")
+    if not (math.isfinite(value) and int(value) == value and value >= 1):
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
+
+
+def _check_render_size(render_size) -> tuple[int, int]:
+    """``(width, height)`` as two ints ≥ 1 (pixels).
+
+    Raises:
+        TypeError: not a pair of integers; ValueError: a size < 1.
+    """
+    try:
+        width, height = render_size
+    except (TypeError, ValueError):
+        raise TypeError(f"render_size must be (width, height) in pixels, got {render_size!r}") from None
+    for value in (width, height):
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+            raise TypeError(f"render_size must be two integers (pixels), got {render_size!r}")
+        if value < 1:
+            raise ValueError(f"render_size must be two integers >= 1 (pixels), got {render_size!r}")
+    return int(width), int(height)
+
+
+def _check_solver(solver):
+    """A back-end name of :func:`taskstack.available_solvers` or a :class:`taskstack.solvers.backends.QPBackend`.
+
+    Raises:
+        taskstack.UnknownSolverError: an unknown name (the message lists the available ones).
+        TypeError: neither a name nor a back-end.
+    """
+    if isinstance(solver, QPBackend):
+        return solver
+    if not isinstance(solver, str):
+        raise TypeError(f"solver must be a back-end name or a QPBackend, got {solver!r}")
+    choices = ts.available_solvers()
+    if solver not in choices:
+        raise ts.UnknownSolverError(solver, choices)
+    return solver
 
 
 def _check_choice(name: str, value, choices) -> None:
@@ -171,8 +272,11 @@ class TaskStackEnv(gym.Env):
             ``taskstack.DEFAULT_SOLVER`` (the compiled exact dual active set).
 
     Raises:
-        ValueError: an unknown choice (the message lists the valid ones) or bad rates.
+        ValueError: an unknown choice (the message lists the valid ones), bad rates (``control_dt``
+            not a multiple of ``physics_dt``), a non-positive tolerance or render size.
+        TypeError: a number, size or solver of the wrong type (a bool is not a number here).
         taskstack.UnknownRobotError: a robot without an environment setup.
+        taskstack.UnknownSolverError: a solver name :func:`taskstack.available_solvers` does not list.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
@@ -192,15 +296,19 @@ class TaskStackEnv(gym.Env):
         _check_choice("reference", reference, REFERENCES)
         _check_choice("control", control, CONTROL_MODES)
         _check_choice("render_mode", render_mode, (None, *self.metadata["render_modes"]))
-        for name, value in (("physics_dt", physics_dt), ("control_dt", control_dt), ("success_speed", success_speed),
-                            ("distance_threshold", distance_threshold), ("gaze_threshold_deg", gaze_threshold_deg)):
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
-        if int(control_steps) != control_steps or control_steps < 1:
-            raise ValueError(f"control_steps must be a positive integer, got {control_steps!r}")
-        if not (np.isfinite(blend_time) and blend_time >= 0):
-            raise ValueError(f"blend_time must be finite and >= 0 (s), got {blend_time!r}")
-        self.solver = solver
+        physics_dt = _check_positive("physics_dt", physics_dt, "s")
+        control_dt = _check_positive("control_dt", control_dt, "s")
+        success_speed = _check_positive("success_speed", success_speed, "m/s")
+        distance_threshold = _check_positive("distance_threshold", distance_threshold, "m")
+        gaze_threshold_deg = _check_positive("gaze_threshold_deg", gaze_threshold_deg, "deg")
+        blend_time = _check_positive("blend_time", blend_time, "s", allow_zero=True)
+        control_steps = _check_count("control_steps", control_steps)
+        substeps = round(control_dt / physics_dt)
+        if substeps < 1 or abs(substeps * physics_dt - control_dt) > 1e-9:
+            # Checked here too (TrackedExecution does): before a PyBullet client is opened for nothing.
+            raise ValueError(f"control_dt={control_dt} s must be a multiple of physics_dt={physics_dt} s")
+        render_size = _check_render_size(render_size)
+        self.solver = _check_solver(solver)
         self.scenario = SCENARIOS[scenario]
         self.setup = ROBOT_SETUPS[robot]
         self.robot_name = robot
@@ -209,7 +317,7 @@ class TaskStackEnv(gym.Env):
         self.action_mode = action_mode
         self.reference = reference
         self.render_mode = render_mode
-        self.render_size = (int(render_size[0]), int(render_size[1]))
+        self.render_size = render_size
         self.distance_threshold = float(distance_threshold)
         self.gaze_threshold_deg = float(gaze_threshold_deg)
         self.success_speed = float(success_speed)
@@ -232,6 +340,10 @@ class TaskStackEnv(gym.Env):
         self._time = 0.0
         self._last_status: dict[str, str] = {}
         self._collision = False
+        self._floor_collision = False
+        self._excess = LimitExcess(0.0, 0.0)
+        self._closed = False
+        self._needs_reset = True
 
     # ----------------------------------------------------------------- set-up
     def _build_controller(self, blend_time: float) -> None:
@@ -252,7 +364,9 @@ class TaskStackEnv(gym.Env):
         key = "avoid" if sc.avoid else ("reach_gaze" if sc.gaze else "reach")
         self.phases = PHASES[key]
         terms = {"reach": self.reach, "gaze": self.gaze, "avoid": self.avoid}
-        hard = [ts.JointBounds(robot, self.control_dt)]
+        self.joint_bounds = ts.JointBounds(robot, self.control_dt)
+        self.torque_limits = TorqueLimits(robot)
+        hard = [self.joint_bounds, self.torque_limits]
         stacks = {}
         for phase in self.phases:
             # The posture task regularizes the last level (weight POSTURE_WEIGHT) instead of taking a
@@ -271,7 +385,7 @@ class TaskStackEnv(gym.Env):
             # Targets stay 0.05 rad inside the URDF limits: the PD's overshoot must not reach them.
             self._joint_lower = robot.lower_position_limit + 0.05
             self._joint_upper = robot.upper_position_limit - 0.05
-            self._controller = JointTargetController(robot, self.q0)
+            self._controller = JointTargetController(robot, self.q0, bounds=self.joint_bounds)
             self.switching = None
         else:
             transitions = [ts.Transition("*", p, ts.Command(p), blend=blend_time) for p in self.phases]
@@ -336,6 +450,8 @@ class TaskStackEnv(gym.Env):
             gaze_err = self.gaze.gaze_angle(kin, self.scene.inspect)
             _, axis, _ = self.gaze.camera_pose(kin)
             parts += [self.scene.inspect, axis, [gaze_err]]
+        self._floor_collision = self._floor_collision or self.world.floor_distance(FLOOR_SEARCH) <= 0.0
+        self._collision = self._collision or self._floor_collision
         min_d = np.inf
         if self.panel is not None:
             min_d = float(self.meter.distance(kin))
@@ -353,8 +469,11 @@ class TaskStackEnv(gym.Env):
                    and gaze_deg < self.gaze_threshold_deg and not self._collision)
         info = {"reach_error_m": reach_err, "hand_speed_m_s": speed, "gaze_error_deg": gaze_deg,
                 "min_distance_m": min(min_d, 1e3), "collision": bool(self._collision),
+                "floor_collision": bool(self._floor_collision),
                 "qp_status": dict(self._last_status), "phase": self.phase,
-                "tracking_error_rad": self.execution.tracking_error(q), "is_success": bool(success)}
+                "tracking_error_rad": self.execution.tracking_error(q), "is_success": bool(success),
+                "joint_speed_ratio_max": self._excess.speed_ratio,
+                "joint_position_excess_rad": self._excess.position_excess_rad}
         return obs, info
 
     # ----------------------------------------------------------------- reward
@@ -390,11 +509,20 @@ class TaskStackEnv(gym.Env):
 
     # --------------------------------------------------------------------- API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """Start an episode: a new scene from the env's generator, the robot at rest at ``q0``."""
+        """Start an episode: a new scene from the env's generator, the robot at rest at ``q0``.
+
+        Raises:
+            gymnasium.error.ClosedEnvironmentError: after :meth:`close`.
+            ValueError: ``options`` other than ``None`` or empty (this env takes none).
+        """
+        self._check_open("reset")
+        if options:
+            raise ValueError(f"TaskStackEnv.reset takes no options, got {options!r}")
         super().reset(seed=seed)
         self.scene = self._sample_clear_scene()
         self._time = 0.0
         self._collision = False
+        self._floor_collision = False
         self._last_status = {}
         self._move_obstacles(0.0)
         if self.panel is not None:
@@ -402,6 +530,7 @@ class TaskStackEnv(gym.Env):
             self._panel_half_extents = np.abs(self.scene.panel_rotation).dot(0.5 * self.panel_size)
             self.world.sync_obstacles([self.panel])
         self.execution.reset(self.q0)
+        self._excess = self.execution.last_excess
         for stack in self.stacks.values():
             stack.reset_solvers()  # warm starts would carry the last episode into this one
         if self.switching is not None:
@@ -413,6 +542,7 @@ class TaskStackEnv(gym.Env):
         if self.gaze is not None:
             self.gaze.set_gaze_target(self.scene.inspect)
             self.world.set_point_marker("inspect", self.scene.inspect, radius=0.015, rgba=(0.2, 0.4, 0.9, 0.9))
+        self._needs_reset = False
         return self._observe()
 
     def _sample_clear_scene(self) -> SceneSample:
@@ -446,17 +576,30 @@ class TaskStackEnv(gym.Env):
                 self.switching.command(best)
 
     def step(self, action):
-        """One high-level decision: set references/switches, run ``control_steps`` control steps."""
+        """One high-level decision: set references/switches, run ``control_steps`` control steps.
+
+        Raises:
+            gymnasium.error.ClosedEnvironmentError: after :meth:`close`.
+            gymnasium.error.ResetNeeded: before the first :meth:`reset` (the unwrapped env has no
+                ``OrderEnforcing`` wrapper to say so).
+            TypeError, ValueError: a bad action (:func:`check_action`).
+        """
+        self._check_open("step")
+        if self._needs_reset:
+            raise gym.error.ResetNeeded("call reset() before step(): the episode has not started")
         self._apply_action(check_action(action, self.action_space))
         worst: dict[str, str] = {}
+        excess = LimitExcess(0.0, 0.0)
         for _ in range(self.control_steps):
             self._move_obstacles(self._time)
             q, v = self.world.measured_state()
             out = self.execution.control_step(q, v)
+            excess = excess.worst(self.execution.last_excess)
             for level, status in self._level_statuses(out):
                 if worst.get(level, "optimal") == "optimal":
                     worst[level] = status
             self._time += self.control_dt
+            self._floor_collision = self._floor_collision or self.world.floor_distance(FLOOR_SEARCH) <= 0.0
             if self.avoid is not None and not self._collision:
                 # The state this control step started from (the QP updated the kinematics there; the joint
                 # mode has no QP). Pairs outside the influence distance cannot touch: the avoidance term's
@@ -468,6 +611,7 @@ class TaskStackEnv(gym.Env):
         if self.panel is not None:
             self.world.sync_obstacles([self.panel])
         self._last_status = worst
+        self._excess = excess
         obs, info = self._observe()
         reward = self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
         terminated = bool(info["is_success"] or info["collision"])
@@ -481,7 +625,12 @@ class TaskStackEnv(gym.Env):
         return [(lvl.name, str(lvl.status)) for lvl in stack.levels]
 
     def render(self):
-        """An RGB frame (``rgb_array``, headless TinyRenderer); ``human`` mode draws itself."""
+        """An RGB frame (``rgb_array``, headless TinyRenderer); ``human`` mode draws itself.
+
+        Raises:
+            gymnasium.error.ClosedEnvironmentError: after :meth:`close`.
+        """
+        self._check_open("render")
         if self.render_mode == "rgb_array":
             width, height = self.render_size
             # A three-quarter view from the goal's side of the arm (mirrored with the goal): the panel
@@ -491,7 +640,13 @@ class TaskStackEnv(gym.Env):
                                      yaw=90.0 + side * 55.0, pitch=-25.0)
         return None
 
+    def _check_open(self, call: str) -> None:
+        if getattr(self, "_closed", False):
+            raise gym.error.ClosedEnvironmentError(
+                f"{call}() on a closed TaskStack env: close() disconnected its PyBullet client; make a new env")
+
     def close(self):
-        """Disconnect PyBullet; safe to call twice."""
+        """Disconnect PyBullet; safe to call twice. ``reset``, ``step`` and ``render`` raise afterwards."""
+        self._closed = True
         if hasattr(self, "world"):
             self.world.close()

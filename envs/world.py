@@ -12,6 +12,14 @@ the controlled joints so that torques act alone.
 Obstacles of a :mod:`taskstack.collision` scene are mirrored as bodies
 (collision-free markers: the QP avoids them, the physics does not need to
 push back), and :meth:`PyBulletWorld.sync_obstacles` copies their poses.
+The floor (the plane z = 0) is such a marker for the robot too: no link
+collides with it, and :meth:`PyBulletWorld.floor_distance` measures how close
+the moving links are (PyBullet's closest points of their collision shapes).
+A rigid floor made contact an uncontrolled input: a link striking it took an
+impulse that spun the arm's joints up to 3.3× their speed limits in a
+single 5 ms substep, which no controller acting on the measured state can
+prevent; touching the floor is measured instead (the environments end the
+episode on it as on any collision).
 
 Units: rad, rad/s, N·m; PyBullet's time step in s.
 """
@@ -45,12 +53,15 @@ class PyBulletWorld:
         render_mode: ``None``/``"rgb_array"`` (``DIRECT``) or ``"human"`` (GUI).
         time_step: Physics step (s), default 1 ms.
         gravity: Gravity vector (m/s²) in the world frame.
-        floor: Add a static ground plane at z = 0.
+        floor: Add a static ground plane at z = 0 (collision-free for the robot; see :meth:`floor_distance`).
 
     Attributes:
-        client: The physics client id.
+        client: The physics client id (reading it after :meth:`close` raises ``RuntimeError``: every
+            method that talks to PyBullet reads it, so a closed world says so instead of PyBullet's
+            "Not connected to physics server").
         body: PyBullet body id of the robot.
         joint_indices: PyBullet joint index of each controlled joint, in taskstack's v order.
+        moving_links: PyBullet link indices that move with some joint (the links not welded to the base).
 
     Raises:
         InvalidParameterError: unknown render mode, a controlled joint PyBullet does not list,
@@ -73,7 +84,7 @@ class PyBulletWorld:
         self.robot = robot
         self.render_mode = render_mode
         self.time_step = float(time_step)
-        self.client = p.connect(p.GUI if render_mode == "human" else p.DIRECT)
+        self._client = p.connect(p.GUI if render_mode == "human" else p.DIRECT)
         self._closed = False
         cid = self.client
         p.setAdditionalSearchPath(str(example_robot_data_share()), physicsClientId=cid)
@@ -97,6 +108,12 @@ class PyBulletWorld:
             raise InvalidParameterError(f"PyBullet's model of {robot.urdf_path.name} has no joints {missing}; "
                                         f"it lists {sorted(by_name)}")
         self.joint_indices = [by_name[n] for n in robot.joint_names]
+        self.moving_links = self._moving_links()
+        self._moving = frozenset(self.moving_links)
+        if self.floor is not None:
+            # The floor is a marker for the robot: no link collides with it (module docstring).
+            for link in range(-1, p.getNumJoints(self.body, physicsClientId=cid)):
+                p.setCollisionFilterPair(self.body, self.floor, link, -1, 0, physicsClientId=cid)
         self._locked = [(by_name[n], float(q[0])) for n, q in robot.locked_joints.items() if n in by_name]
         # Torque control: switch off the default velocity motors of the controlled joints.
         p.setJointMotorControlArray(self.body, self.joint_indices, p.VELOCITY_CONTROL,
@@ -109,6 +126,19 @@ class PyBulletWorld:
         self._effort_low = -self._effort_high
         self._markers: dict[int, int] = {}
         self._points: dict[str, int] = {}
+
+    def _moving_links(self) -> list[int]:
+        """Links whose chain to the base has a non-fixed joint (PyBullet's link i hangs on joint i)."""
+        p, cid = self._p, self.client
+        parents, moves = {}, {}
+        for j in range(p.getNumJoints(self.body, physicsClientId=cid)):
+            info = p.getJointInfo(self.body, j, physicsClientId=cid)
+            parents[j], moves[j] = info[16], info[2] != p.JOINT_FIXED
+
+        def moving(j):
+            return j >= 0 and (moves[j] or moving(parents[j]))
+
+        return [j for j in parents if moving(j)]
 
     # ------------------------------------------------------------------ state
     def reset(self, q, v=None) -> None:
@@ -154,6 +184,23 @@ class PyBulletWorld:
                 pos, quat = st[4], st[5]  # URDF link frame (not the inertial frame)
                 return pin.SE3(pin.Quaternion(quat[3], *quat[:3]).toRotationMatrix(), np.array(pos))
         raise InvalidParameterError(f"PyBullet body has no link {link!r}")
+
+    def floor_distance(self, max_distance: float = 1.0) -> float:
+        """Smallest distance (m) between a moving link's collision shapes and the floor; ≤ 0 when touching.
+
+        Args:
+            max_distance: Search radius (m), > 0; returned when no moving link is closer (a small radius
+                is cheaper: PyBullet reports fewer points).
+
+        Raises:
+            InvalidParameterError: the world has no floor, or ``max_distance`` is not finite and > 0.
+        """
+        if self.floor is None:
+            raise InvalidParameterError("this world was made with floor=False: it has no floor distance")
+        if not (isinstance(max_distance, (int, float)) and math.isfinite(max_distance) and max_distance > 0):
+            raise InvalidParameterError(f"max_distance must be finite and > 0 (m), got {max_distance!r}")
+        points = self._p.getClosestPoints(self.body, self.floor, float(max_distance), physicsClientId=self.client)
+        return min((pt[8] for pt in points if pt[3] in self._moving), default=float(max_distance))
 
     # -------------------------------------------------------------- obstacles
     def sync_obstacles(self, obstacles: Sequence) -> None:
@@ -228,6 +275,17 @@ class PyBulletWorld:
 
     # ------------------------------------------------------------------ close
     @property
+    def client(self) -> int:
+        """The physics client id.
+
+        Raises:
+            RuntimeError: the world was closed.
+        """
+        if self._closed:
+            raise RuntimeError("this PyBulletWorld is closed (its physics client was disconnected); make a new one")
+        return self._client
+
+    @property
     def closed(self) -> bool:
         """True once :meth:`close` ran."""
         return self._closed
@@ -237,7 +295,7 @@ class PyBulletWorld:
         if not self._closed:
             self._closed = True
             try:
-                self._p.disconnect(physicsClientId=self.client)
+                self._p.disconnect(physicsClientId=self._client)
             except self._p.error:  # already gone (e.g. the GUI window was closed by the user)
                 pass
 
