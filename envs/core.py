@@ -114,7 +114,7 @@ from taskstack.collision import CollisionDistance, Obstacle
 from taskstack.solvers import QPBackend
 
 from .scenes import ROBOT_SETUPS, SCENARIOS, SceneSample, panel_size, sample_scene
-from .tracking import CONTROL_MODES, JointTargetController, LimitExcess, TrackedExecution
+from .tracking import CONTROL_MODES, JointTargetController, LimitExcess, TrackedExecution, substep_position_gap
 from .torque_limits import TorqueLimits
 from .world import PyBulletWorld
 
@@ -144,6 +144,8 @@ COLLISION_PENALTY = 100.0
 POSTURE_WEIGHT = 1e-6
 #: Smallest robot–obstacle distance (m) at the start configuration (scenes closer are redrawn).
 START_CLEARANCE = 0.08
+#: Joint acceleration limit (rad/s²) of the joint bounds (URDFs carry none; taskstack's default).
+ACCELERATION_LIMIT = 10.0
 #: Search radius (m) of the floor-contact check (:meth:`envs.world.PyBulletWorld.floor_distance`).
 FLOOR_SEARCH = 0.01
 #: Safety and influence distances (m) of the avoidance term (DESIGN.md 2.6).
@@ -332,7 +334,7 @@ class TaskStackEnv(gym.Env):
         self.robot = ts.load_robot(robot)
         self._hand_id = self.robot.frame_id(self.setup.hand)
         self.start = self.robot.update(self.q0).frame(self._hand_id).position.copy()
-        self._build_controller(blend_time)
+        self._build_controller(blend_time, physics_dt)
         self.world = PyBulletWorld(self.robot, render_mode=render_mode, time_step=physics_dt)
         self.execution = TrackedExecution(self._controller, self.world, self.control_dt, control=control)
         self._build_spaces()
@@ -346,7 +348,7 @@ class TaskStackEnv(gym.Env):
         self._needs_reset = True
 
     # ----------------------------------------------------------------- set-up
-    def _build_controller(self, blend_time: float) -> None:
+    def _build_controller(self, blend_time: float, physics_dt: float) -> None:
         robot, sc = self.robot, self.scenario
         self.reach = ts.PositionTask(robot, self.setup.hand, self.start, kp=25.0, name="reach")
         self.posture = ts.PostureTask(robot, self.q0, kp=1.0, name="posture")
@@ -364,7 +366,13 @@ class TaskStackEnv(gym.Env):
         key = "avoid" if sc.avoid else ("reach_gaze" if sc.gaze else "reach")
         self.phases = PHASES[key]
         terms = {"reach": self.reach, "gaze": self.gaze, "avoid": self.avoid}
-        self.joint_bounds = ts.JointBounds(robot, self.control_dt)
+        # The margin keeps the joints as far inside their URDF limits as the physics' substeps can carry them
+        # past the QP's one-step Euler prediction in one period (envs.tracking.substep_position_gap): without
+        # it a joint braking onto its limit crossed it (up to 1.8 mrad), and PyBullet's joint-limit
+        # constraint kicked the neighbouring joints past their speed limits.
+        self.joint_bounds = ts.JointBounds(robot, self.control_dt, acceleration_limit=ACCELERATION_LIMIT,
+                                           position_margin=substep_position_gap(self.control_dt, physics_dt,
+                                                                                ACCELERATION_LIMIT))
         self.torque_limits = TorqueLimits(robot)
         hard = [self.joint_bounds, self.torque_limits]
         stacks = {}

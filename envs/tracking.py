@@ -29,8 +29,9 @@ restarted at the measured state cannot wind up against a joint stop either.
 
 The joint tracking error ``‖q_ref,n ⊖ q‖∞`` (rad), read at the start of the
 next control step, is how far one control period ended from where its q̈
-should have taken the arm. With ``control="position"`` the references of the
-end of each substep go to PyBullet's position motors instead (no feed-forward).
+should have taken the arm. With ``control="position"`` PyBullet's position motors
+get the references instead (no feed-forward): the position of the substep's
+start and the velocity of its end (see :meth:`TrackedExecution.control_step`).
 
 Every substep ends with a reading of the measured state; :class:`LimitExcess`
 records the largest joint speed ratio ``max_i |v_i| / v_max,i`` and the
@@ -56,6 +57,24 @@ from taskstack.solvers.backends import SolveStatus
 
 #: How references are executed: computed torque, or PyBullet's position motors.
 CONTROL_MODES = ("torque", "position")
+
+
+def substep_position_gap(control_dt: float, physics_dt: float, acceleration: float) -> float:
+    """Largest gap (rad) between where the QP's integrator and the physics put a joint after one control period.
+
+    The QP's joint bounds (DESIGN.md 2.5) model a period as one semi-implicit Euler step,
+    ``q⁺ = q + δt v + δt² q̈``; ``n = δt / h`` physics substeps of constant q̈ give
+    ``q_n = q + δt v + c δt² q̈`` with ``c = (n + 1) / (2n)`` (module docstring), so the two differ
+    by ``(1 − c) δt² |q̈| ≤ (1 − c) δt² a``. While braking towards a limit the physics travels that much
+    further than the QP planned: a joint bounded that far inside its URDF limits stays inside them.
+
+    Args:
+        control_dt: Control period δt (s), a multiple of ``physics_dt``.
+        physics_dt: Physics step h (s).
+        acceleration: The joint bounds' acceleration limit a (rad/s²).
+    """
+    n = int(round(control_dt / physics_dt))
+    return (1.0 - (n + 1) / (2.0 * n)) * control_dt ** 2 * acceleration
 
 
 class LimitExcess(NamedTuple):
@@ -255,11 +274,15 @@ class TrackedExecution:
         qm, vm = world.measured_state()
         excess = LimitExcess(0.0, 0.0)
         for k in range(self.substeps):
+            q_k, v_k = self.references(q, v, qdd, k)
             if torque:
-                q_k, v_k = self.references(q, v, qdd, k)
                 world.apply_torques(self.tracker.torque(qm, vm, q_k, v_k, qdd))
             else:
-                world.apply_position_targets(*self.references(q, v, qdd, k + 1))
+                # PyBullet's position motor asks the step for Δv = K_p (q* − q)/h + K_d (v* − v) (defaults
+                # K_p = 0.1, K_d = 1): v* is the velocity the substep must end with, q* where the joint should
+                # be now, so that the position term corrects only the tracking error. With q* one substep
+                # ahead it added 0.1 v: 14 % over the speed limits.
+                world.apply_position_targets(q_k, self.references(q, v, qdd, k + 1)[1])
             world.step()
             qm, vm = world.measured_state()
             excess = excess.worst(self.limits.excess(qm, vm))
