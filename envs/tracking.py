@@ -113,7 +113,8 @@ class JointLimits:
                                         f"its URDF has {self.velocity}")
 
     def excess(self, q, v) -> LimitExcess:
-        """:class:`LimitExcess` of one measured state (q in rad, v in rad/s)."""
+        """:class:`LimitExcess` of measured states: q (rad), v (rad/s) of shape (nq,), or (k, nq) for k states."""
+        q, v = np.asarray(q, dtype=float), np.asarray(v, dtype=float)
         beyond = max(float(np.max(q - self.upper)), float(np.max(self.lower - q)), 0.0)
         return LimitExcess(float(np.max(np.abs(v) / self.velocity)), beyond)
 
@@ -261,33 +262,39 @@ class TrackedExecution:
         """‖q_ref ⊖ q‖∞ (rad)."""
         return float(np.abs(pin.difference(self.world.robot.model, q, self.q_ref)).max())
 
-    def references(self, q, v, qdd, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """(q_ref,k, v_ref,k): where constant ``qdd`` takes the state (q, v) in k physics substeps (rad, rad/s)."""
-        return q + self._t[k] * v + self._t2[k] * qdd, v + self._t[k] * qdd
+    def references(self, q, v, qdd, k) -> tuple[np.ndarray, np.ndarray]:
+        """(q_ref,k, v_ref,k): where constant ``qdd`` takes the state (q, v) in k physics substeps (rad, rad/s).
+
+        ``k`` is an int (shapes (nq,), (nv,)) or an int array (shapes (len(k), nq), (len(k), nv)).
+        """
+        t, t2 = self._t[k], self._t2[k]
+        if np.ndim(k):
+            t, t2 = t[:, None], t2[:, None]
+        return q + t * v + t2 * qdd, v + t * qdd
 
     def control_step(self, q, v):
         """One control period from the measured (q, v): solve, then run the substeps on the references."""
-        world, torque = self.world, self.control == "torque"
+        world, torque, n = self.world, self.control == "torque", self.substeps
         q, v = np.asarray(q, dtype=float), np.asarray(v, dtype=float)
         out = self.controller.step(q, v)
         qdd = out.qdd
+        q_ref, v_ref = self.references(q, v, qdd, np.arange(n + 1))  # row k: after k substeps
+        measured_q, measured_v = np.empty((n, q.size)), np.empty((n, v.size))
         qm, vm = world.measured_state()
-        excess = LimitExcess(0.0, 0.0)
-        for k in range(self.substeps):
-            q_k, v_k = self.references(q, v, qdd, k)
+        for k in range(n):
             if torque:
-                world.apply_torques(self.tracker.torque(qm, vm, q_k, v_k, qdd))
+                world.apply_torques(self.tracker.torque(qm, vm, q_ref[k], v_ref[k], qdd))
             else:
                 # PyBullet's position motor asks the step for Δv = K_p (q* − q)/h + K_d (v* − v) (defaults
                 # K_p = 0.1, K_d = 1): v* is the velocity the substep must end with, q* where the joint should
                 # be now, so that the position term corrects only the tracking error. With q* one substep
                 # ahead it added 0.1 v: 14 % over the speed limits.
-                world.apply_position_targets(q_k, self.references(q, v, qdd, k + 1)[1])
+                world.apply_position_targets(q_ref[k], v_ref[k + 1])
             world.step()
             qm, vm = world.measured_state()
-            excess = excess.worst(self.limits.excess(qm, vm))
-        self.q_ref, self.v_ref = self.references(q, v, qdd, self.substeps)
-        self.last_excess = excess
+            measured_q[k], measured_v[k] = qm, vm
+        self.q_ref, self.v_ref = q_ref[n], v_ref[n]
+        self.last_excess = self.limits.excess(measured_q, measured_v)
         return out
 
 

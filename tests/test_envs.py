@@ -19,9 +19,11 @@ from envs.core import COLLISION_PENALTY, GAZE_WEIGHT, SAFETY_DISTANCE  # noqa: E
 
 IDS = list(envs.ENV_IDS)
 AVOID_IDS = ["TaskStack/ReachGazeAvoid-v0", "TaskStack/ReachGazeAvoidMoving-v0"]
-#: Largest joint tracking error (rad) of the computed-torque loop under the scripted policy. Measured:
-#: 0.010–0.025 rad (QP at 20 Hz, PD and inverse dynamics at 200 Hz); the bound leaves about 2× margin.
-TRACKING_BOUND_RAD = 0.05
+#: Largest joint tracking error (rad) of the computed-torque loop under the scripted policy: how far one
+#: control period ends from where its q̈ should have taken the arm (references restart at the measured
+#: state). Measured: 0.7–1.3 mrad (QP at 20 Hz, PD and inverse dynamics at 200 Hz; 10–25 mrad while the
+#: references drifted from the measured state); the bound leaves about 5× margin.
+TRACKING_BOUND_RAD = 0.005
 
 
 def _make(env_id, **kwargs):
