@@ -368,7 +368,7 @@ class TaskStackEnv(gym.Env):
         terms = {"reach": self.reach, "gaze": self.gaze, "avoid": self.avoid}
         # The margin keeps the joints as far inside their URDF limits as the physics' substeps can carry them
         # past the QP's one-step Euler prediction in one period (envs.tracking.substep_position_gap): without
-        # it a joint braking onto its limit crossed it (up to 1.8 mrad), and PyBullet's joint-limit
+        # it a joint braking onto its limit crossed it (up to 1.9 mrad), and PyBullet's joint-limit
         # constraint kicked the neighbouring joints past their speed limits.
         self.joint_bounds = ts.JointBounds(robot, self.control_dt, acceleration_limit=ACCELERATION_LIMIT,
                                            position_margin=substep_position_gap(self.control_dt, physics_dt,

@@ -18,7 +18,7 @@ i.e. inverse dynamics of the commanded acceleration on the same URDF as
 PyBullet's model, plus a joint PD that only corrects what the model misses
 (with an exact model it is zero: the reference *is* the simulated motion).
 
-Why from the measured state: the QP's joint bounds (DESIGN.md 2.5,
+Why from the measured state: the QP's joint bounds (the design document, section 2.5,
 :class:`taskstack.JointBounds`) are computed at the measured state, so they
 bound the motion that starts there. References integrated from the previous
 *reference* instead drift from the measured state (a contact, a saturated
@@ -62,7 +62,7 @@ CONTROL_MODES = ("torque", "position")
 def substep_position_gap(control_dt: float, physics_dt: float, acceleration: float) -> float:
     """Largest gap (rad) between where the QP's integrator and the physics put a joint after one control period.
 
-    The QP's joint bounds (DESIGN.md 2.5) model a period as one semi-implicit Euler step,
+    The QP's joint bounds (the design document, section 2.5) model a period as one semi-implicit Euler step,
     ``q⁺ = q + δt v + δt² q̈``; ``n = δt / h`` physics substeps of constant q̈ give
     ``q_n = q + δt v + c δt² q̈`` with ``c = (n + 1) / (2n)`` (module docstring), so the two differ
     by ``(1 − c) δt² |q̈| ≤ (1 − c) δt² a``. While braking towards a limit the physics travels that much
@@ -149,12 +149,12 @@ class JointTargetOutput(NamedTuple):
 
 
 class JointTargetController:
-    """QP-free joint controller: ``q̈ = clip(k_p (q_target ⊖ q) − k_d v, l(q, v), u(q, v))`` from the measured state.
+    """QP-free joint controller: ``q̈ = clip(k_p (q_target ⊖ q) − k_d v, l, u)`` at the measured (q, v).
 
     The baseline of the joint action mode: no task terms. The PD's q̈ is
     clipped into the box ``l ≤ q̈ ≤ u`` of ``bounds`` (a
     :class:`taskstack.JointBounds`: acceleration, velocity and braking
-    position bounds, DESIGN.md 2.5) at the measured state: the solution of
+    position bounds, the design document, section 2.5) at the measured state: the solution of
     ``min ‖q̈ − q̈_PD‖²`` subject to that box (its rows are independent), i.e.
     the same hard joint bounds as the QP of the references mode. Without
     them a PD pressed against the floor by a target beyond it winds up

@@ -16,10 +16,11 @@ The floor (the plane z = 0) is such a marker for the robot too: no link
 collides with it, and :meth:`PyBulletWorld.floor_distance` measures how close
 the moving links are (PyBullet's closest points of their collision shapes).
 A rigid floor made contact an uncontrolled input: a link striking it took an
-impulse that spun the arm's joints up to 3.3× their speed limits in a
-single 5 ms substep, which no controller acting on the measured state can
-prevent; touching the floor is measured instead (the environments end the
-episode on it as on any collision).
+impulse that spun the arm's joints up to 3.3× their speed limits (a UR5
+wrist joint went from 0.47× to 1.9× its limit within one 5 ms substep),
+which no controller acting on the measured state can prevent; touching the
+floor is measured instead (the environments end the episode on it as on any
+collision).
 
 Units: rad, rad/s, N·m; PyBullet's time step in s.
 """

@@ -7,8 +7,8 @@ states are read here straight from PyBullet (``getJointStates`` after each ``ste
 independently of the environment's own monitor, and the env's ``info`` keys
 ``joint_speed_ratio_max`` / ``joint_position_excess_rad`` must report exactly what that reading
 finds; no torque the execution asks for exceeds the URDF efforts (the world would clip it, and the
-unrealized q̈ would couple into the other joints). The floor is a measured obstacle: touching it ends the episode as a collision, and no
-contact force ever acts on the arm.
+unrealized q̈ would couple into the other joints). The floor is a measured obstacle: touching it
+ends the episode as a collision, and no contact force ever acts on the arm.
 """
 
 from __future__ import annotations
@@ -35,7 +35,8 @@ class SubstepReader:
         world = env.unwrapped.world
         robot = env.unwrapped.robot
         self.world, self._step = world, world.step
-        self.v_max, self.lower, self.upper = robot.velocity_limit, robot.lower_position_limit, robot.upper_position_limit
+        self.v_max = robot.velocity_limit
+        self.lower, self.upper = robot.lower_position_limit, robot.upper_position_limit
         self.ratio = self.excess = 0.0
         self.contacts = 0
         self.effort, self.torque_ratio = robot.effort_limit, 0.0
