@@ -60,19 +60,30 @@ import numpy as np
 from numba import njit
 
 # Columns of the per-pair index table I.
-I_A, I_B, I_SEG, I_BOX, I_SLOT_A, I_SLOT_B, I_METHOD, I_OBST, I_EXACT = range(9)
-N_I = 9
-# Narrow-phase methods (column I_METHOD).
-M_SEGMENTS, M_BOX, M_FCL = 0, 1, 2
+I_A, I_B, I_SEG, I_BOX, I_SLOT_A, I_SLOT_B, I_METHOD, I_OBST = range(8)
+N_I = 8
+# Narrow-phase methods (column I_METHOD): sphere/capsule pairs, sphere/capsule–box, box–box, python-fcl.
+M_SEGMENTS, M_BOX, M_BOXES, M_FCL = 0, 1, 2, 3
 # Columns of the per-pair constant table K: |u_b|², |u_a|²|u_b|², 1/|u_b|², 1/|u_a|², ρ_a + ρ_b, ρ_a, ρ_b,
-# the segment side's radius and the box side's radius (box closed form), the box side's half extents,
-# and each side's swept-sphere radius (0 for boxes and cylinders: w ± r n is its drift point).
+# the segment side's radius and the box side's radius (box closed form), the box side's half extents
+# (body b's for box–box pairs), each side's swept-sphere radius (0 for boxes and cylinders: w ± r n is its
+# drift point) and, for box–box pairs, body a's half extents.
 K_E, K_AE, K_INV_E, K_INV_A, K_RHO_SUM, K_RHO_A, K_RHO_B, K_SEG_RHO, K_BOX_R = range(9)
 K_BOX_H = 9  # three columns
 K_DRIFT_A, K_DRIFT_B = 12, 13
-N_K = 14
+K_BOX_HA = 14  # three columns
+N_K = 17
 # Narrow-phase status of a pair.
 S_OK, S_FALLBACK, S_FCL = 0, 1, 2
+# Columns of a narrow-phase result (one row per pair): d, n, w_a, w_b, then the closest features
+# (the free parameters of the envelope formula, see :func:`second_order`): per side the number of
+# free directions (−1: no second-order term), up to two free directions per side (world, material
+# directions of that side's body) and their normal curvatures (1/m).
+O_D, O_N, O_WA, O_WB = 0, 1, 4, 7
+O_NFREE = 10  # two columns: side a, side b
+O_DIR = 12  # four directions (a1, a2, b1, b2), three columns each
+O_KAPPA = 24  # four columns
+N_OUT = 28
 
 _TINY = 1e-300
 _CONTACT = 1e-9  # core separation (m) below which the normal cannot be read from the closest points
@@ -170,12 +181,34 @@ def contact_normal(p, I, CU, prev):
 
 
 @njit(**_INLINE)
-def _segment_box(c, u, bc, Rt, bx, h, work):
-    """Closest points ``(p, q)`` of the segment ``c + σ u`` and of box ``bx`` (centre ``bc``, world → box
-    rotation ``Rt[bx]``, half extents ``h``), world, m; ``work``: scratch (≥ 18).
+def _norm(a):
+    return math.sqrt(_dot(a, a))
 
-    The algorithm of :func:`taskstack.collision.geometry.segment_box_closest_points`: the zero of
-    the non-decreasing, piecewise linear ``f'(σ)`` over the sorted breakpoints ``x_k(σ) = ±h_k``.
+
+@njit(**_INLINE)
+def _sign(x):
+    return 1.0 if x >= 0.0 else -1.0
+
+
+@njit(**_INLINE)
+def _axis(Rt, bx, k):
+    """World direction of axis ``k`` of body ``bx``'s shape (row ``k`` of its world → shape rotation)."""
+    return Rt[bx, k, 0], Rt[bx, k, 1], Rt[bx, k, 2]
+
+
+@njit(**_INLINE)
+def _segment_box(c, u, bc, Rt, bx, h, work):
+    """Closest points of the segment ``c + σ u`` (σ ∈ [−1, 1]) and box ``bx`` (centre ``bc``, world → box
+    rotation ``Rt[bx]``, half extents ``h``): ``(p, q, σ, x)`` with ``p`` on the segment and ``q`` on the box
+    (world, m), σ of ``p``, and ``x`` = ``p`` in box coordinates (m, not clamped to the box); ``work``:
+    scratch (≥ 18). Exact, no iteration.
+
+    In box coordinates the segment is ``x(σ) = x₀ + σ e``; its squared distance to the box
+    ``f(σ) = Σ_k (x_k − clamp(x_k, −h_k, h_k))²`` is convex and piecewise quadratic with
+    breakpoints where ``x_k(σ) = ±h_k``. Its derivative ``f'(σ) = 2 Σ_k e_k (x_k − clamp(x_k))``
+    is continuous, non-decreasing and linear between breakpoints: the minimizer is the sign
+    change of ``f'`` over the sorted breakpoints, then linear interpolation. A segment that
+    meets the box gives coincident points (then :func:`_segment_box_sat` gives the depth).
     """
     rel = _sub(c, bc)
     x0 = (Rt[bx, 0, 0] * rel[0] + Rt[bx, 0, 1] * rel[1] + Rt[bx, 0, 2] * rel[2],
@@ -217,82 +250,328 @@ def _segment_box(c, u, bc, Rt, bx, h, work):
         sig = -1.0
     if not work[17] >= 0.0:
         sig = 1.0
-    xs = (min(max(e[0] * sig + x0[0], -h[0]), h[0]), min(max(e[1] * sig + x0[1], -h[1]), h[1]),
-          min(max(e[2] * sig + x0[2], -h[2]), h[2]))
+    x = (e[0] * sig + x0[0], e[1] * sig + x0[1], e[2] * sig + x0[2])
+    xs = (min(max(x[0], -h[0]), h[0]), min(max(x[1], -h[1]), h[1]), min(max(x[2], -h[2]), h[2]))
     q = (xs[0] * Rt[bx, 0, 0] + xs[1] * Rt[bx, 1, 0] + xs[2] * Rt[bx, 2, 0] + bc[0],
          xs[0] * Rt[bx, 0, 1] + xs[1] * Rt[bx, 1, 1] + xs[2] * Rt[bx, 2, 1] + bc[1],
          xs[0] * Rt[bx, 0, 2] + xs[1] * Rt[bx, 1, 2] + xs[2] * Rt[bx, 2, 2] + bc[2])
-    return _axpy(sig, u, c), q
+    return _axpy(sig, u, c), q, sig, x
+
+
+@njit(**_INLINE)
+def _line_line(p0, u, q0, w):
+    """Closest points ``(p0 + σ u, q0 + τ w)`` of two non-parallel lines (world, m)."""
+    r = _sub(p0, q0)
+    a, b, e = _dot(u, u), _dot(u, w), _dot(w, w)
+    c, f = _dot(u, r), _dot(w, r)
+    den = max(a * e - b * b, _TINY)
+    sig = (b * f - c * e) / den
+    tau = (a * f - b * c) / den
+    return _axpy(sig, u, p0), _axpy(tau, w, q0)
+
+
+@njit(**_INLINE)
+def _segment_box_sat(c, u, bc, Rt, bx, h):
+    """Signed distance of the segment ``c + σ u`` (σ ∈ [−1, 1]) and box ``bx`` when they meet (≤ 0, m): the
+    separating axis theorem over the box's face normals ``b_k`` and the edge axes ``b_k × u``.
+
+    For convex shapes ``sd = max_N [min_{s,b} N·(s − b)]`` over unit N; when they overlap the
+    maximum is attained at a facet normal of the Minkowski difference box ⊕ (−segment), whose
+    facets are the box faces and the parallelograms spanned by an edge direction and u, so the
+    six candidates give the exact penetration depth. Returns ``(sd, N, s, b, kind)``: N from the
+    box to the segment, the witness points (``s − b = sd N``) and the feature pair, ``kind = k`` for
+    the segment's deepest end against face k, ``3 + k`` for the segment's interior against an
+    edge along ``b_k``.
+    """
+    r = _sub(c, bc)
+    best = -np.inf
+    best_n = (0.0, 0.0, 1.0)
+    kind = 0
+    for cand in range(6):
+        k = cand % 3
+        bk = _axis(Rt, bx, k)
+        if cand < 3:
+            nn = bk
+        else:
+            x = _cross(bk, u)
+            norm = _norm(x)
+            if norm <= 1e-9 * _norm(u) or norm <= 1e-12:
+                continue
+            nn = _scale(1.0 / norm, x)
+        nn = _scale(_sign(_dot(nn, r)), nn)
+        gap = _dot(nn, r) - abs(_dot(nn, u))
+        for j in range(3):
+            gap -= h[j] * abs(_dot(nn, _axis(Rt, bx, j)))
+        if gap > best:
+            best, best_n, kind = gap, nn, cand
+    if kind < 3:
+        s = _axpy(-_sign(_dot(best_n, u)), u, c)  # the deepest end
+        return best, best_n, s, _axpy(-best, best_n, s), kind
+    k = kind - 3
+    q0 = bc
+    for j in range(3):
+        if j != k:
+            bj = _axis(Rt, bx, j)
+            q0 = _axpy(_sign(_dot(best_n, bj)) * h[j], bj, q0)
+    s, b = _line_line(c, u, q0, _axis(Rt, bx, k))
+    return best, best_n, s, b, kind
+
+
+@njit(**_INLINE)
+def _box_box_sat(A, B, Rt, ha, hb, ca, cb):
+    """Signed distance of two overlapping boxes (≤ 0, m) by the separating axis theorem over the 15 axes
+    (3 + 3 face normals, 9 edge cross products): exact for overlapping boxes, as in
+    :func:`_segment_box_sat`. Returns ``(sd, N, w_a, w_b, kind)``, N from B to A, ``w_a − w_b = sd N``;
+    ``kind`` < 3: a face of A against B's deepest vertex, < 6: a face of B against A's deepest vertex,
+    else ``6 + 3 i + j``: A's edge along axis i against B's edge along axis j."""
+    r = _sub(ca, cb)
+    best = -np.inf
+    best_n = (0.0, 0.0, 1.0)
+    kind = 0
+    for cand in range(15):
+        if cand < 3:
+            nn = _axis(Rt, A, cand)
+        elif cand < 6:
+            nn = _axis(Rt, B, cand - 3)
+        else:
+            x = _cross(_axis(Rt, A, (cand - 6) // 3), _axis(Rt, B, (cand - 6) % 3))
+            norm = _norm(x)
+            if norm <= 1e-9:
+                continue
+            nn = _scale(1.0 / norm, x)
+        nn = _scale(_sign(_dot(nn, r)), nn)
+        gap = _dot(nn, r)
+        for j in range(3):
+            gap -= ha[j] * abs(_dot(nn, _axis(Rt, A, j))) + hb[j] * abs(_dot(nn, _axis(Rt, B, j)))
+        if gap > best:
+            best, best_n, kind = gap, nn, cand
+    if kind < 6:
+        # The deepest vertex of the other box: B's support along +N, or A's along −N.
+        other, sgn, centre, hh = (B, 1.0, cb, hb) if kind < 3 else (A, -1.0, ca, ha)
+        vert = centre
+        for j in range(3):
+            bj = _axis(Rt, other, j)
+            vert = _axpy(_sign(sgn * _dot(best_n, bj)) * hh[j], bj, vert)  # support along sgn N
+        if kind < 3:
+            return best, best_n, _axpy(best, best_n, vert), vert, kind
+        return best, best_n, vert, _axpy(-best, best_n, vert), kind
+    i, jj = (kind - 6) // 3, (kind - 6) % 3
+    qa, qb = ca, cb
+    for m in range(3):
+        if m != i:
+            bm = _axis(Rt, A, m)
+            qa = _axpy(-_sign(_dot(best_n, bm)) * ha[m], bm, qa)
+        if m != jj:
+            bm = _axis(Rt, B, m)
+            qb = _axpy(_sign(_dot(best_n, bm)) * hb[m], bm, qb)
+    wa, wb = _line_line(qa, _axis(Rt, A, i), qb, _axis(Rt, B, jj))
+    return best, best_n, wa, wb, kind
+
+
+# ------------------------------------------------------- narrow-phase results (columns O_*)
+@njit(**_INLINE)
+def _put_pair(out, r, d, n, wa, wb):
+    out[r, O_D] = d
+    for k in range(3):
+        out[r, O_N + k] = n[k]
+        out[r, O_WA + k] = wa[k]
+        out[r, O_WB + k] = wb[k]
+
+
+@njit(**_INLINE)
+def _put_dir(out, r, side, j, t, kappa):
+    """Free direction ``j`` (0, 1) of side ``side`` (0: a, 1: b): a material direction of that side's body."""
+    slot = 2 * side + j
+    for k in range(3):
+        out[r, O_DIR + 3 * slot + k] = t[k]
+    out[r, O_KAPPA + slot] = kappa
+
+
+@njit(**_INLINE)
+def _put_segment(out, r, side, u, sig):
+    """The segment parameter of ``side`` is free (direction u) when σ is inside (−1, 1) and u ≠ 0."""
+    if abs(sig) < 1.0 and _dot(u, u) > 0.0:
+        _put_dir(out, r, side, 0, u, 0.0)
+        out[r, O_NFREE + side] = 1.0
+    else:
+        out[r, O_NFREE + side] = 0.0
+
+
+@njit(**_INLINE)
+def _put_box_point(out, r, side, Rt, bx, x, h):
+    """The box axes along which the box's closest point is free (``|x_k| < h_k``: a face gives two, an edge
+    one, a vertex none; ``x``: the other side's closest point in box coordinates)."""
+    cnt = 0
+    for k in range(3):
+        if abs(x[k]) < h[k] and cnt < 2:
+            _put_dir(out, r, side, cnt, _axis(Rt, bx, k), 0.0)
+            cnt += 1
+    out[r, O_NFREE + side] = cnt
+
+
+@njit(**_INLINE)
+def _put_face(out, r, side, Rt, bx, k):
+    """Box ``bx``'s face normal to axis k: free along the other two axes."""
+    _put_dir(out, r, side, 0, _axis(Rt, bx, (k + 1) % 3), 0.0)
+    _put_dir(out, r, side, 1, _axis(Rt, bx, (k + 2) % 3), 0.0)
+    out[r, O_NFREE + side] = 2.0
+
+
+# ---------------------------------------------------------------- narrow phase per method
+@njit(**_INLINE)
+def _segments_pair(p, I, K, CU, prev, out, r):
+    """Sphere/capsule pair: closest points of the core segments (Ericson 5.1.9); ``S_FALLBACK`` when the
+    cores meet (the normal from :func:`contact_normal`, the distance stays exact, no second-order term)."""
+    a, b = I[p, I_A], I[p, I_B]
+    ca, ua, cb, ub = _vec(CU, a, 0), _vec(CU, a, 1), _vec(CU, b, 0), _vec(CU, b, 1)
+    r_ab = _sub(ca, cb)
+    bb = _dot(ua, ub)
+    c = _dot(ua, r_ab)
+    f = _dot(ub, r_ab)
+    # σ = clamp((b f − c e)/(a e − b²)), τ = clamp((b σ + f)/e), σ = clamp((b τ − c)/a)
+    sig = _clamp1((bb * f - c * K[p, K_E]) / max(K[p, K_AE] - bb * bb, _TINY))
+    tau = _clamp1((bb * sig + f) * K[p, K_INV_E])
+    sig = _clamp1((bb * tau - c) * K[p, K_INV_A])
+    pa, pb = _axpy(sig, ua, ca), _axpy(tau, ub, cb)
+    delta = _sub(pa, pb)
+    norm = _norm(delta)
+    if norm > _CONTACT:
+        n = _scale(1.0 / norm, delta)
+        status = S_OK
+        _put_segment(out, r, 0, ua, sig)
+        _put_segment(out, r, 1, ub, tau)
+    else:
+        n = contact_normal(p, I, CU, prev)
+        status = S_FALLBACK
+        out[r, O_NFREE] = -1.0
+        out[r, O_NFREE + 1] = -1.0
+    _put_pair(out, r, norm - K[p, K_RHO_SUM], n, _sub(pa, _scale(K[p, K_RHO_A], n)), _axpy(K[p, K_RHO_B], n, pb))
+    return status
+
+
+@njit(**_INLINE)
+def _segment_box_pair(p, I, K, CU, Rt, out, r, work):
+    """Sphere/capsule–box pair: :func:`_segment_box`, or :func:`_segment_box_sat` when the core meets the box."""
+    s, bx = I[p, I_SEG], I[p, I_BOX]
+    c, u = _vec(CU, s, 0), _vec(CU, s, 1)
+    h = _row(K, p, K_BOX_H)
+    rho = K[p, K_SEG_RHO]
+    seg_side = 0 if s == I[p, I_A] else 1
+    ps, pb, sig, x = _segment_box(c, u, _vec(CU, bx, 0), Rt, bx, h, work)
+    delta = _sub(ps, pb)
+    norm = _norm(delta)
+    if norm > _CONTACT:
+        n = _scale(1.0 / norm, delta)
+        sd = norm
+        _put_segment(out, r, seg_side, u, sig)
+        _put_box_point(out, r, 1 - seg_side, Rt, bx, x, h)
+    else:
+        sd, n, ps, pb, kind = _segment_box_sat(c, u, _vec(CU, bx, 0), Rt, bx, h)
+        if kind < 3:
+            out[r, O_NFREE + seg_side] = 0.0
+            _put_face(out, r, 1 - seg_side, Rt, bx, kind)
+        else:
+            _put_dir(out, r, seg_side, 0, u, 0.0)
+            out[r, O_NFREE + seg_side] = 1.0
+            _put_dir(out, r, 1 - seg_side, 0, _axis(Rt, bx, kind - 3), 0.0)
+            out[r, O_NFREE + 1 - seg_side] = 1.0
+    w_s = _sub(ps, _scale(rho, n))
+    if seg_side == 0:
+        _put_pair(out, r, sd - rho, n, w_s, pb)
+    else:  # the segment side is body b: n from b to a
+        _put_pair(out, r, sd - rho, _scale(-1.0, n), pb, w_s)
+    return S_OK
+
+
+@njit(**_INLINE)
+def _box_box_pair(p, I, K, CU, Rt, out, r, work):
+    """Box–box pair: the smallest of the 24 edge–box distances (12 edges of each box against the other:
+    the closest points of two separated boxes are a vertex or an edge point of one of them), or
+    :func:`_box_box_sat` when they overlap."""
+    A, B = I[p, I_A], I[p, I_B]
+    ha, hb = _row(K, p, K_BOX_HA), _row(K, p, K_BOX_H)
+    best = np.inf
+    best_side, best_k, best_sig = 0, 0, 0.0
+    best_x = (0.0, 0.0, 0.0)
+    best_p = best_q = (0.0, 0.0, 0.0)
+    for side in range(2):
+        X, Y = (A, B) if side == 0 else (B, A)
+        hx, hy = (ha, hb) if side == 0 else (hb, ha)
+        cx, cy = _vec(CU, X, 0), _vec(CU, Y, 0)
+        for k in range(3):
+            j1, j2 = (k + 1) % 3, (k + 2) % 3
+            b1, b2 = _axis(Rt, X, j1), _axis(Rt, X, j2)
+            u = _scale(hx[k], _axis(Rt, X, k))
+            for s1 in (-1.0, 1.0):
+                for s2 in (-1.0, 1.0):
+                    ce = _axpy(s2 * hx[j2], b2, _axpy(s1 * hx[j1], b1, cx))
+                    pe, qe, sig, x = _segment_box(ce, u, cy, Rt, Y, hy, work)
+                    dist = _norm(_sub(pe, qe))
+                    if dist < best:
+                        best, best_side, best_k, best_sig, best_x, best_p, best_q = dist, side, k, sig, x, pe, qe
+    if best > _CONTACT:
+        X, Y = (A, B) if best_side == 0 else (B, A)
+        if abs(best_sig) < 1.0:
+            _put_dir(out, r, best_side, 0, _axis(Rt, X, best_k), 0.0)
+            out[r, O_NFREE + best_side] = 1.0
+        else:
+            out[r, O_NFREE + best_side] = 0.0
+        _put_box_point(out, r, 1 - best_side, Rt, Y, best_x, hb if best_side == 0 else ha)
+        if best_side == 0:
+            _put_pair(out, r, best, _scale(1.0 / best, _sub(best_p, best_q)), best_p, best_q)
+        else:
+            _put_pair(out, r, best, _scale(1.0 / best, _sub(best_q, best_p)), best_q, best_p)
+        return S_OK
+    sd, n, wa, wb, kind = _box_box_sat(A, B, Rt, ha, hb, _vec(CU, A, 0), _vec(CU, B, 0))
+    if kind < 3:
+        _put_face(out, r, 0, Rt, A, kind)
+        out[r, O_NFREE + 1] = 0.0
+    elif kind < 6:
+        out[r, O_NFREE] = 0.0
+        _put_face(out, r, 1, Rt, B, kind - 3)
+    else:
+        _put_dir(out, r, 0, 0, _axis(Rt, A, (kind - 6) // 3), 0.0)
+        _put_dir(out, r, 1, 0, _axis(Rt, B, (kind - 6) % 3), 0.0)
+        out[r, O_NFREE] = 1.0
+        out[r, O_NFREE + 1] = 1.0
+    _put_pair(out, r, sd, n, wa, wb)
+    return S_OK
 
 
 @njit(**_INLINE)
 def _narrow_pair(p, I, K, CU, Rt, prev, out, r, work):
-    """Closed-form narrow phase of pair ``p``: writes ``(d, n, w_a, w_b)`` to ``out[r]`` (10 columns) and
-    returns the pair's status (``work``: scratch, ≥ 18).
+    """Closed-form narrow phase of pair ``p``: writes ``(d, n, w_a, w_b)`` and the closest features to
+    ``out[r]`` (``N_OUT`` columns) and returns the pair's status (``work``: scratch, ≥ 18).
 
-    Sphere/capsule pairs: closest points of the cores (``S_FALLBACK`` when they meet: the
-    normal comes from :func:`contact_normal`, the distance stays exact). Sphere/capsule–box
-    pairs: the segment against the box; a core inside the box returns ``S_FCL`` (fcl gives
-    the penetration depth). Other pairs return ``S_FCL`` untouched.
+    Exact for sphere/capsule pairs (also in penetration until the cores meet: then ``S_FALLBACK``),
+    sphere/capsule–box and box–box pairs (penetration depth by the separating axis theorem).
+    Pairs with a cylinder return ``S_FCL`` untouched (python-fcl).
     """
     method = I[p, I_METHOD]
-    if method == M_FCL:
-        return S_FCL
     if method == M_SEGMENTS:
-        a, b = I[p, I_A], I[p, I_B]
-        ca, ua, cb, ub = _vec(CU, a, 0), _vec(CU, a, 1), _vec(CU, b, 0), _vec(CU, b, 1)
-        r_ab = _sub(ca, cb)
-        bb = _dot(ua, ub)
-        c = _dot(ua, r_ab)
-        f = _dot(ub, r_ab)
-        # σ = clamp((b f − c e)/(a e − b²)), τ = clamp((b σ + f)/e), σ = clamp((b τ − c)/a)
-        sig = _clamp1((bb * f - c * K[p, K_E]) / max(K[p, K_AE] - bb * bb, _TINY))
-        tau = _clamp1((bb * sig + f) * K[p, K_INV_E])
-        sig = _clamp1((bb * tau - c) * K[p, K_INV_A])
-        pa, pb = _axpy(sig, ua, ca), _axpy(tau, ub, cb)
-        rho_a, rho_b, flip = K[p, K_RHO_A], K[p, K_RHO_B], False
-    else:  # pa on the segment side, pb on the box side
-        s, bx = I[p, I_SEG], I[p, I_BOX]
-        pa, pb = _segment_box(_vec(CU, s, 0), _vec(CU, s, 1), _vec(CU, bx, 0), Rt, bx,
-                              _row(K, p, K_BOX_H), work)
-        rho_a, rho_b, flip = K[p, K_SEG_RHO], K[p, K_BOX_R], s != I[p, I_A]
-    delta = _sub(pa, pb)
-    norm = math.sqrt(_dot(delta, delta))
-    status = S_OK
-    if norm > _CONTACT:
-        n = (delta[0] / norm, delta[1] / norm, delta[2] / norm)
-    elif method == M_BOX:
-        return S_FCL
-    else:
-        n = contact_normal(p, I, CU, prev)
-        status = S_FALLBACK
-    w_a = _sub(pa, _scale(rho_a, n))
-    w_b = _axpy(rho_b, n, pb)
-    if flip:  # the segment side is body b
-        n = (-n[0], -n[1], -n[2])
-        w_a, w_b = w_b, w_a
-    out[r, 0] = norm - K[p, K_RHO_SUM] if method == M_SEGMENTS else norm - rho_a - rho_b
-    for k in range(3):
-        out[r, 1 + k] = n[k]
-        out[r, 4 + k] = w_a[k]
-        out[r, 7 + k] = w_b[k]
-    return status
+        return _segments_pair(p, I, K, CU, prev, out, r)
+    if method == M_BOX:
+        return _segment_box_pair(p, I, K, CU, Rt, out, r, work)
+    if method == M_BOXES:
+        return _box_box_pair(p, I, K, CU, Rt, out, r, work)
+    return S_FCL
 
 
 @njit(cache=True, nogil=True)
 def narrow_phase(idx, I, K, CU, Rt, prev):
-    """Closed-form narrow phase of the pairs ``idx``: ``(d, n, w_a, w_b, status)`` in ``idx`` order.
+    """Closed-form narrow phase of the pairs ``idx``: ``(out, status)`` in ``idx`` order.
 
-    ``d`` (m), unit normal ``n`` from b to a, witness points ``w_a``, ``w_b`` (world, m); rows with
-    status ``S_FCL`` are left for python-fcl (their values are meaningless).
+    ``out`` (m, ``N_OUT``): ``d`` (m), unit normal ``n`` from b to a, witness points ``w_a``, ``w_b``
+    (world, m) and the closest features (columns ``O_*``); rows with status ``S_FCL`` are left
+    for python-fcl (their values are meaningless).
     """
     m = idx.shape[0]
-    out = np.zeros((m, 10))
+    out = np.zeros((m, N_OUT))
     status = np.zeros(m, dtype=np.int8)
     work = np.empty(18)
     for r in range(m):
         status[r] = _narrow_pair(idx[r], I, K, CU, Rt, prev, out, r, work)
-    return out[:, 0].copy(), out[:, 1:4].copy(), out[:, 4:7].copy(), out[:, 7:10].copy(), status
+    return out, status
 
 
 @njit(cache=True, nogil=True)
@@ -324,66 +603,98 @@ def _side(n, P, t, T):
 
 
 @njit(**_INLINE)
-def _free_side(n, P, c, u, udot, dd, ndd, inv_delta):
-    """One side of :func:`_curvature`: ``(n·u, |u⊥|²/δ, ṅ·u + n·u̇, free)``, with ``(1, 0)`` in place of the
-    middle two for a parameter clamped at a segment end (or a point core)."""
-    nu = _dot(n, u)
-    uu = _dot(u, u)
-    h = (uu - nu * nu) * inv_delta
-    if abs(_dot(u, _sub(P, c))) < uu * (1.0 - 1e-9) and h > 1e-12:
-        return nu, h, (_dot(u, dd) - ndd * nu) * inv_delta + _dot(n, udot), True
-    return nu, 1.0, 0.0, False
+def second_order(delta, n, dd, out, m, om_a, om_b, work):
+    """The part of d̈ that the drift of the fixed closest points misses (m/s²): ``c = |Δ̇⊥|²/δ − gᵀ H⁻¹ g``.
 
+    Envelope theorem. Near the current closest points, the (signed) core distance is
+    ``δ(t) = f(x*(t), t)`` with ``f(x, t) = ±|Δ(x, t)|``, ``Δ = p_a(x_a, t) − p_b(x_b, t)`` the vector
+    between a point of core a and a point of core b, and ``x`` the free parameters of the two
+    closest features: along a segment's axis (direction u: σ, dimensionless; a segment's end
+    has none), along a box's face (two axes, m), edge (one) or vertex (none). Each free
+    parameter moves its point along a material direction ``t`` of its body (``∂Δ/∂x = ±t``; the
+    pair's features are in ``out[m]``, columns ``O_NFREE``, ``O_DIR``, ``O_KAPPA``). Stationarity
+    ``f_x = 0`` gives ``ẋ* = −f_xx⁻¹ f_xt`` and::
 
-@njit(**_INLINE)
-def _curvature(p, d, n, Pa, Pb, ta, tb, I, K, CU, T, obs):
-    """Second-order part of d̈ of sphere/capsule pair ``p`` that ``nᵀ(a_{p_a} − a_{p_b})`` misses (m/s²).
+        δ̈ = f_tt − f_txᵀ f_xx⁻¹ f_xt
+        f_tt = nᵀΔ_tt + |Δ̇⊥|²/δ,   Δ_tt: material accelerations (the rows' drift terms)
+        g = f_xt = n·Δ_xt + Δ̇⊥·Δ_x/δ,   Δ_xt = ±ω × t                       (ω: that side's body)
+        H = f_xx = Δ_x⊥ᵀ Δ_x⊥/δ + κ                                         (κ = nᵀΔ_xx, curvature)
 
-    With the core distance δ = d + ρ_a + ρ_b between the cores' closest points p_a(σ), p_b(τ)
-    (the drift points ``Pa``, ``Pb``), their relative velocity Δ̇ (as material points),
-    ``ṅ = Δ̇⊥/δ`` and the half axes u_a, u_b (``u̇ = ω × u``), the envelope theorem on
-    δ(t) = min_{σ,τ} |p_a(σ) − p_b(τ)| gives::
-
-        δ̈ = nᵀ(p̈_a − p̈_b) + |Δ̇⊥|²/δ − gᵀ H⁻¹ g          (over the unclamped parameters)
-        g = [ṅ·u_a + n·u̇_a;  −(ṅ·u_b + n·u̇_b)],   H = [[|u_a⊥|², −u_a⊥·u_b⊥], [·, |u_b⊥|²]]/δ
-
-    The middle term is the normal's rotation (≥ 0), the last the witness points' sliding (≤ 0);
-    the 2×2 solve is regularized (near-parallel free segments have no unique closest points).
-    ``ta``, ``tb``: the sides' joint slots (twists and drifts in ``T``).
+    with ``Δ̇`` the relative velocity of the closest points as material points (``dd``),
+    ``⊥`` the part normal to n and ``δ`` the core distance (``d`` plus the swept-sphere radii;
+    signed: for overlapping boxes the same formula holds with δ < 0 at the saddle point of the
+    separating axis theorem). The normal's rotation ``|Δ̇⊥|²/δ`` is ≥ 0, the sliding ``gᵀH⁻¹g``
+    ≥ 0 for separated shapes. Computed as ``(|Δ̇⊥|² − g'ᵀ H'⁻¹ g')/δ`` with ``g' = δ g``,
+    ``H' = δ H`` (a Cholesky solve of ≤ 4 × 4, regularized by 1e-9 of its diagonal: a singular
+    ``H`` — parallel free features, where d has a kink — gives a large negative value, on the
+    safe side). No free parameters left (a vertex or a sphere against a vertex or a sphere):
+    ``c = |Δ̇⊥|²/δ``. ``out[m, O_NFREE] < 0``: no second-order term (cores meeting, fcl pairs).
+    ``om_a``, ``om_b``: the bodies' angular velocities (rad/s); ``work``: scratch (≥ 40).
     """
-    a, b = I[p, I_A], I[p, I_B]
-    ua, ub = _vec(CU, a, 1), _vec(CU, b, 1)
-    om_a = _row(T, ta, 3)
-    pdot_a = _add(_cross(om_a, Pa), _row(T, ta, 0))  # ṗ = v_s + ω × p
-    udot_a = _cross(om_a, ua)
-    o = I[p, I_OBST]
-    if o >= 0:  # an obstacle: ṗ = ȯ + ω × (p − o), u̇ = ω × u
-        om_b = _row(obs, o, 6)
-        pdot_b = _add(_row(obs, o, 3), _cross(om_b, _sub(Pb, _row(obs, o, 0))))
-    else:
-        om_b = _row(T, tb, 3)
-        pdot_b = _add(_cross(om_b, Pb), _row(T, tb, 0))
-    udot_b = _cross(om_b, ub)
-    dd = _sub(pdot_a, pdot_b)  # Δ̇
-    inv_delta = 1.0 / max(d + K[p, K_RHO_SUM], 1e-9)
+    na = int(out[m, O_NFREE])
+    nb = int(out[m, O_NFREE + 1])
+    if na < 0 or nb < 0:
+        return 0.0
+    if abs(delta) < 1e-9:
+        delta = 1e-9 if delta >= 0.0 else -1e-9
     ndd = _dot(n, dd)
-    tangential = (_dot(dd, dd) - ndd * ndd) * inv_delta  # |Δ̇⊥|²/δ
-    nu_a, h11, g1, free_a = _free_side(n, Pa, _vec(CU, a, 0), ua, udot_a, dd, ndd, inv_delta)
-    nu_b, h22, g2, free_b = _free_side(n, Pb, _vec(CU, b, 0), ub, udot_b, dd, ndd, inv_delta)
-    # (the sign of g_b cancels in the quadratic form with h12's sign: h12 = −H₁₂ δ)
-    h12 = (_dot(ua, ub) - nu_a * nu_b) * inv_delta if free_a and free_b else 0.0
-    det = h11 * h22 - h12 * h12 + 1e-9 * h11 * h22
-    return tangential - (h22 * g1 * g1 - 2.0 * h12 * g1 * g2 + h11 * g2 * g2) / det
+    ddp = _sub(dd, _scale(ndd, n))  # Δ̇⊥
+    num = _dot(ddp, ddp)
+    k = 0
+    for side in range(2):
+        cnt = na if side == 0 else nb
+        sgn = 1.0 if side == 0 else -1.0
+        om = om_a if side == 0 else om_b
+        for j in range(cnt):
+            slot = 2 * side + j
+            t = _row(out, m, O_DIR + 3 * slot)
+            x = _scale(sgn, t)
+            xp = _sub(x, _scale(_dot(n, x), n))  # Δ_x⊥
+            for c in range(3):
+                work[3 * k + c] = xp[c]
+            work[12 + k] = delta * _dot(n, _scale(sgn, _cross(om, t))) + _dot(ddp, xp)  # g' = δ g
+            work[16 + k] = delta * out[m, O_KAPPA + slot]
+            k += 1
+    if k == 0:
+        return num / delta
+    # H' (k × k, lower triangle in work[20 + 4 i + j]) and its Cholesky factor in place.
+    for i in range(k):
+        xi = (work[3 * i], work[3 * i + 1], work[3 * i + 2])
+        for j in range(i + 1):
+            hij = xi[0] * work[3 * j] + xi[1] * work[3 * j + 1] + xi[2] * work[3 * j + 2]
+            if i == j:
+                hij = (hij + work[16 + i]) * (1.0 + 1e-9) + 1e-30
+            work[20 + 4 * i + j] = hij
+    for j in range(k):
+        piv = work[20 + 5 * j]
+        for l in range(j):
+            piv -= work[20 + 4 * j + l] ** 2
+        piv = math.sqrt(max(piv, 1e-12 * work[20 + 5 * j] + 1e-30))
+        work[20 + 5 * j] = piv
+        for i in range(j + 1, k):
+            acc = work[20 + 4 * i + j]
+            for l in range(j):
+                acc -= work[20 + 4 * i + l] * work[20 + 4 * j + l]
+            work[20 + 4 * i + j] = acc / piv
+    quad = 0.0
+    for i in range(k):  # y = L⁻¹ g' (in work[36:40]), quad = |y|²
+        acc = work[12 + i]
+        for l in range(i):
+            acc -= work[20 + 4 * i + l] * work[36 + l]
+        y = acc / work[20 + 5 * i]
+        work[36 + i] = y
+        quad += y * y
+    return (num - quad) / delta
 
 
 @njit(cache=True, nogil=True)
-def rows(ids, d, n, wa, wb, I, K, CU, J, dJ, v, masks, obs, safety, kp, kd, second):
-    """Rows, lower bounds and ḋ of the pairs ``ids`` (distances ``d``, normals ``n``, witness points).
+def rows(ids, out, I, K, CU, J, dJ, v, masks, obs, safety, kp, kd, second):
+    """Rows, lower bounds and ḋ of the pairs ``ids`` with narrow-phase results ``out`` (M, ``N_OUT``).
 
     Returns ``(C, R)``: ``C = nᵀ(J_{w_a} − J_{w_b})`` (M, nv) in m/rad and the rows of ``R`` (4, M):
     ``d`` (m), ``lower`` (m/s², for ``C q̈ ≥ lower``), ``ḋ`` (m/s) and ``upper = +inf``. ``J``, ``dJ``: ᴬJ and ᴬJ̇ (6, nv); ``v``
     (nv,) rad/s; ``safety`` d_s (m), ``kp`` (1/s²), ``kd`` (1/s); ``second``: add the
-    second-order correction for sphere/capsule pairs (:func:`_curvature`).
+    second-order term of :func:`second_order`.
 
     Per side (joint slot k, spatial twist (v_s, ω) = ᴬJ_k v, drift A = ᴬJ̇_k v, drift point p):
     ``s = [n; p × n]`` gives the row ``sᵀ ᴬJ_k`` and
@@ -404,15 +715,17 @@ def rows(ids, d, n, wa, wb, I, K, CU, J, dJ, v, masks, obs, safety, kp, kd, seco
                     T[k, 6 + j] += dJ[j, i] * vi
     C = np.empty((M, nv))
     R = np.empty((4, M))
+    work = np.empty(40)
     for m in range(M):
         p = ids[m]
-        nm = _row(n, m, 0)
+        d = out[m, O_D]
+        nm = _row(out, m, O_N)
         ta, tb = I[p, I_SLOT_A], I[p, I_SLOT_B]
         # Drift points: the core points p_a = w_a + ρ_a n, p_b = w_b − ρ_b n of swept-sphere shapes (the
         # witness points themselves for boxes and cylinders). A surface point's own centripetal
         # acceleration along n (ρ|ω × n|²) is no change of d.
-        Pa = _axpy(K[p, K_DRIFT_A], nm, _row(wa, m, 0))
-        Pb = _sub(_row(wb, m, 0), _scale(K[p, K_DRIFT_B], nm))
+        Pa = _axpy(K[p, K_DRIFT_A], nm, _row(out, m, O_WA))
+        Pb = _sub(_row(out, m, O_WB), _scale(K[p, K_DRIFT_B], nm))
         xa, side_a = _side(nm, Pa, ta, T)
         xb, side_b = _side(nm, Pb, tb, T)
         drift = side_a - side_b
@@ -425,16 +738,22 @@ def rows(ids, d, n, wa, wb, I, K, CU, J, dJ, v, masks, obs, safety, kp, kd, seco
             C[m, i] = c_i
             rate += c_i * v[i]
         o = I[p, I_OBST]
+        om_a = _row(T, ta, 3)
         if o >= 0:  # body b is an obstacle: ẇ = ȯ + ω × (w − o), ẅ = ö + ω̇ × (w − o) + ω × (ω × (w − o))
             rel = _sub(Pb, _row(obs, o, 0))
-            om = _row(obs, o, 6)
-            wxr = _cross(om, rel)
-            rate -= _dot(nm, _add(_row(obs, o, 3), wxr))
-            drift -= _dot(nm, _add(_add(_row(obs, o, 9), _cross(_row(obs, o, 12), rel)), _cross(om, wxr)))
-        if second and I[p, I_EXACT]:
-            drift += _curvature(p, d[m], nm, Pa, Pb, ta, tb, I, K, CU, T, obs)
-        R[0, m] = d[m]
-        R[1, m] = -kp * (d[m] - safety) - drift - kd * rate
+            om_b = _row(obs, o, 6)
+            wxr = _cross(om_b, rel)
+            pdot_b = _add(_row(obs, o, 3), wxr)
+            rate -= _dot(nm, pdot_b)
+            drift -= _dot(nm, _add(_add(_row(obs, o, 9), _cross(_row(obs, o, 12), rel)), _cross(om_b, wxr)))
+        else:
+            om_b = _row(T, tb, 3)
+            pdot_b = _add(_cross(om_b, Pb), _row(T, tb, 0))  # ṗ = v_s + ω × p
+        if second:
+            dd = _sub(_add(_cross(om_a, Pa), _row(T, ta, 0)), pdot_b)  # Δ̇
+            drift += second_order(d + K[p, K_DRIFT_A] + K[p, K_DRIFT_B], nm, dd, out, m, om_a, om_b, work)
+        R[0, m] = d
+        R[1, m] = -kp * (d - safety) - drift - kd * rate
         R[2, m] = rate
         R[3, m] = np.inf
     return C, R
@@ -450,8 +769,8 @@ def evaluate(H, core_local, Rt_local, robot_slot, CU, Rt, I, K, broad_sq, prev,
     placements ``H``, the cores ``core_local`` (n_robot, 4, 2: homogeneous centre and half axis
     in the joint frame) and the shape rotations ``Rt_local`` (joint → shape)), every pair's
     squared core-centre distance into ``dsq`` (P,), and for the broad-phase candidates (pairs
-    with ``dsq < broad_sq``) the narrow phase ``(d, n, w_a, w_b)`` into ``narrow`` (P, 10) and
-    the status into ``status`` (P,), candidate by candidate.
+    with ``dsq < broad_sq``) the narrow phase into ``narrow`` (P, ``N_OUT``) and the status into
+    ``status`` (P,), candidate by candidate.
 
     Returns ``(n_fcl, cand, rows_ids, C, R)``: the number of candidates that need python-fcl,
     the candidates and, only when ``n_fcl == 0``, the rows of :func:`rows` for the candidates
@@ -487,27 +806,21 @@ def evaluate(H, core_local, Rt_local, robot_slot, CU, Rt, I, K, broad_sq, prev,
         status[r] = st
         if st == S_FCL:
             n_fcl += 1
-        elif narrow[r, 0] < influence:
+        elif narrow[r, O_D] < influence:
             n_rows += 1
     cand = cand[:m].copy()
     if n_fcl:
         return n_fcl, cand, np.zeros(0, dtype=np.intp), np.zeros((0, J.shape[1])), np.zeros((4, 0))
     if m:
-        remember_normals(prev, cand, narrow[:, 1:4])
+        remember_normals(prev, cand, narrow[:, O_N:O_N + 3])
     ids = np.empty(n_rows, dtype=np.intp)
-    d = np.empty(n_rows)
-    n = np.empty((n_rows, 3))
-    wa = np.empty((n_rows, 3))
-    wb = np.empty((n_rows, 3))
+    sel = np.empty((n_rows, N_OUT))
     k = 0
     for r in range(m):
-        if narrow[r, 0] < influence:
+        if narrow[r, O_D] < influence:
             ids[k] = cand[r]
-            d[k] = narrow[r, 0]
-            for j in range(3):
-                n[k, j] = narrow[r, 1 + j]
-                wa[k, j] = narrow[r, 4 + j]
-                wb[k, j] = narrow[r, 7 + j]
+            for j in range(N_OUT):
+                sel[k, j] = narrow[r, j]
             k += 1
-    C, R = rows(ids, d, n, wa, wb, I, K, CU, J, dJ, v, masks, obs, safety, kp, kd, second)
+    C, R = rows(ids, sel, I, K, CU, J, dJ, v, masks, obs, safety, kp, kd, second)
     return n_fcl, cand, ids, C, R

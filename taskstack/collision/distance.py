@@ -94,8 +94,9 @@ from ..exceptions import InvalidParameterError, UnknownFrameError
 from ..inequalities import InequalityTerm
 from ..kinematics import Kinematics
 from . import _kernels
-from ._kernels import (I_METHOD, K_AE, K_BOX_H, K_BOX_R, K_DRIFT_A, K_DRIFT_B, K_E, K_INV_A, K_INV_E,
-                       K_RHO_A, K_RHO_B, K_RHO_SUM, K_SEG_RHO, M_BOX, M_FCL, M_SEGMENTS, N_I, N_K, S_FALLBACK, S_FCL)
+from ._kernels import (I_METHOD, K_AE, K_BOX_H, K_BOX_HA, K_BOX_R, K_DRIFT_A, K_DRIFT_B, K_E, K_INV_A, K_INV_E,
+                       K_RHO_A, K_RHO_B, K_RHO_SUM, K_SEG_RHO, M_BOX, M_BOXES, M_FCL, M_SEGMENTS, N_I, N_K, N_OUT,
+                       O_D, O_N, O_NFREE, O_WA, O_WB, S_FALLBACK, S_FCL)
 from .geometry import FCL_RANK, fcl_query
 from .obstacles import Obstacle
 from .pairs import PairSelection, select_self_collision_pairs
@@ -116,6 +117,9 @@ class PairReport(NamedTuple):
         normal: unit ``n`` from b to a; nan if skipped.
         active: True if the pair produced a row (``d < d_influence``).
         fallback: True if the normal came from the contact fallback.
+        free: Free parameters of the closest features on a and on b (segment interior 1, end 0;
+            box face 2, edge 1, vertex 0), as used by the second-order term; ``(-1, -1)``: no
+            second-order term (cores meeting, python-fcl pairs, skipped pairs).
     """
 
     body_a: str
@@ -128,6 +132,7 @@ class PairReport(NamedTuple):
     normal: np.ndarray
     active: bool
     fallback: bool
+    free: tuple[int, int] = (-1, -1)
 
 
 class _Body(NamedTuple):
@@ -310,12 +315,13 @@ class CollisionDistance(InequalityTerm):
         exact = np.array([b.shape.exact_core for b in bodies], dtype=bool)
         is_box = np.array([b.shape.kind == "box" for b in bodies], dtype=bool)
         ea, eb = exact[pa], exact[pb]
-        exact_pair = ea & eb  # sphere/capsule pairs: the second-order correction is exact for them
         method = np.full(P, M_FCL, dtype=np.intp)
         if narrow_phase == "auto":
-            # Closed form: sphere/capsule pairs, and sphere/capsule–box pairs (the box taking the place of a core).
+            # Closed form: sphere/capsule pairs, sphere/capsule–box pairs (the box taking the place of a core)
+            # and box–box pairs.
             method[(ea & is_box[pb]) | (is_box[pa] & eb)] = M_BOX
-            method[exact_pair] = M_SEGMENTS
+            method[ea & eb] = M_SEGMENTS
+            method[is_box[pa] & is_box[pb]] = M_BOXES
         seg = np.where(ea, pa, pb)  # box closed form: the segment side (body b when a is the box)
         box = np.where(ea, pb, pa)
         hbox = np.zeros((nb, 3))  # every body as a box: half extents, and the radius around them
@@ -337,7 +343,8 @@ class CollisionDistance(InequalityTerm):
         K[:, K_RHO_B] = rho[pb]
         K[:, K_SEG_RHO] = rho[seg]
         K[:, K_BOX_R] = rbox[box]
-        K[:, K_BOX_H:K_BOX_H + 3] = hbox[box]
+        K[:, K_BOX_H:K_BOX_H + 3] = hbox[np.where(method == M_BOXES, pb, box)]
+        K[:, K_BOX_HA:K_BOX_HA + 3] = hbox[pa]  # box–box pairs: body a's half extents (K_BOX_H: body b's)
         K[:, K_DRIFT_A] = rbox[pa]
         K[:, K_DRIFT_B] = rbox[pb]
         self._K = K
@@ -358,7 +365,7 @@ class CollisionDistance(InequalityTerm):
         self._body_slot = body_slot
         self._robot_slot = body_slot[:n_robot]
         obstacle_of_pair = np.where([k == "obstacle" for k in kinds], pb - n_robot, -1) if P else np.zeros(0, np.intp)
-        self._I = (np.stack([pa, pb, seg, box, body_slot[pa], body_slot[pb], method, obstacle_of_pair, exact_pair],
+        self._I = (np.stack([pa, pb, seg, box, body_slot[pa], body_slot[pb], method, obstacle_of_pair],
                             axis=1).astype(np.intp) if P else np.zeros((0, N_I), np.intp))
         self._H = np.zeros((len(self._moving_joints) + 1, 4, 4))
         self._H[0] = np.eye(4)
@@ -382,7 +389,7 @@ class CollisionDistance(InequalityTerm):
         self._prev = np.zeros((P, 4))
         # Kernel outputs per pair (squared core-centre distances; narrow phase of the candidates).
         self._dsq = np.zeros(P)
-        self._narrow_out = np.zeros((P, 10))
+        self._narrow_out = np.zeros((P, N_OUT))
         self._status = np.zeros(P, dtype=np.int8)
         # python-fcl objects, created on first use; transforms refreshed once per step (per version) per body.
         self._fcl_objects: list = [None] * nb
@@ -457,19 +464,18 @@ class CollisionDistance(InequalityTerm):
                 obj.setTranslation(rot.dot(b.placement.translation) + Hj[:3, 3])
         return obj
 
-    def _narrow_fcl(self, idx: np.ndarray):
+    def _narrow_fcl(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """python-fcl for pairs ``idx`` (sphere < capsule < box < cylinder order for fcl's dedicated solvers):
-        ``(d, n, w_a, w_b, fallback)``."""
+        ``(out, fallback)``, narrow-phase rows (columns ``O_*`` of :mod:`taskstack.collision._kernels`) and
+        whether the normal came from the contact fallback."""
         import fcl
 
         if self._fcl_result is None:
             self._fcl_result = fcl.DistanceResult()
         res = self._fcl_result
         pa, pb, swap = self._pa, self._pb, self._swap
-        n_rows = idx.size
-        d = np.empty(n_rows)
-        wa = np.empty((n_rows, 3))
-        wb = np.empty((n_rows, 3))
+        out = np.zeros((idx.size, N_OUT))
+        d, wa, wb = out[:, O_D], out[:, O_WA:O_WA + 3], out[:, O_WB:O_WB + 3]
         for r, p in enumerate(idx.tolist()):
             oa, ob = self._fcl_object(int(pa[p])), self._fcl_object(int(pb[p]))
             if swap[p]:
@@ -481,30 +487,31 @@ class CollisionDistance(InequalityTerm):
         tol = self.contact_tolerance
         # Contact or penetration: fcl's witness points give no reliable direction there.
         sep_ok = (d > tol) & (sep > tol) & (sep > 1e-9)
-        n = np.zeros_like(diff)
+        n = out[:, O_N:O_N + 3]
         n[sep_ok] = diff[sep_ok] / sep[sep_ok, None]
-        fallback = ~sep_ok
-        for k in np.flatnonzero(fallback).tolist():
+        for k in np.flatnonzero(~sep_ok).tolist():
             n[k] = _kernels.contact_normal(int(idx[k]), self._I, self._CU, self._prev)
-        return d, n, wa, wb, fallback
+        out[:, O_NFREE:O_NFREE + 2] = -1.0
+        return out, ~sep_ok
 
     def _narrow(self, idx: np.ndarray):
-        """(idx, d, n, w_a, w_b, fallback) for pairs ``idx``, reordered: closed-form pairs first, then fcl."""
-        d, n, wa, wb, status = _kernels.narrow_phase(idx, self._I, self._K, self._CU, self._Rt, self._prev)
-        return self._with_fcl(idx, d, n, wa, wb, status)
+        """``(idx, out, fallback)`` for pairs ``idx`` (narrow-phase rows, columns ``O_*``), reordered: closed-form
+        pairs first, then fcl."""
+        out, status = _kernels.narrow_phase(idx, self._I, self._K, self._CU, self._Rt, self._prev)
+        return self._with_fcl(idx, out, status)
 
-    def _with_fcl(self, idx, d, n, wa, wb, status):
+    def _with_fcl(self, idx, out, status):
         """Completes a closed-form narrow phase (in ``idx`` order) with python-fcl for the pairs it left
-        (status ``S_FCL``); those go last, pairs without a closed form before cores found inside a box."""
+        (status ``S_FCL``); those go last."""
         fallback = status == S_FALLBACK
         fc = status == S_FCL
         if not np.count_nonzero(fc):
-            return idx, d, n, wa, wb, fallback
-        no_closed = self._I[idx, I_METHOD] == M_FCL
-        fcl_ids = np.concatenate((idx[fc & no_closed], idx[fc & ~no_closed]))
+            return idx, out, fallback
         ok = ~fc
-        parts = zip((idx, d, n, wa, wb, fallback), (fcl_ids, *self._narrow_fcl(fcl_ids)))
-        return tuple(np.concatenate((closed[ok], fcl)) for closed, fcl in parts)
+        fcl_ids = idx[fc]
+        fcl_out, fcl_fallback = self._narrow_fcl(fcl_ids)
+        return (np.concatenate((idx[ok], fcl_ids)), np.concatenate((out[ok], fcl_out)),
+                np.concatenate((fallback[ok], fcl_fallback)))
 
     def _evaluate(self, kin: Kinematics) -> _Evaluation:
         # Keyed on the state itself: an update at the same (q, v) (an env measuring the robot for its
@@ -533,15 +540,12 @@ class CollisionDistance(InequalityTerm):
             self._dsq, self._narrow_out, self._status)
         if n_fcl:
             m = cand.size
-            out = self._narrow_out[:m]
-            cand, d, n, wa, wb, _ = self._with_fcl(cand, out[:, 0].copy(), out[:, 1:4].copy(), out[:, 4:7].copy(),
-                                                   out[:, 7:10].copy(), self._status[:m])
-            keep = d < self.influence_distance
+            cand, out, _ = self._with_fcl(cand, self._narrow_out[:m].copy(), self._status[:m])
+            keep = out[:, O_D] < self.influence_distance
             ids = cand[keep]
-            C, R = _kernels.rows(ids, d[keep], n[keep], wa[keep], wb[keep], self._I, self._K, self._CU, data.J,
-                                 data.dJ, v, self._masks, self._obs, self.safety_distance, self.kp, self.kd,
-                                 self.second_order)
-            _kernels.remember_normals(self._prev, cand, n)  # contact fallback memory for the next step
+            C, R = _kernels.rows(ids, out[keep], self._I, self._K, self._CU, data.J, data.dJ, v, self._masks,
+                                 self._obs, self.safety_distance, self.kp, self.kd, self.second_order)
+            _kernels.remember_normals(self._prev, cand, out[:, O_N:O_N + 3])  # contact memory for the next step
         d, lower, ddot, upper = R
         return _Evaluation(ids, d, ddot, C, lower, upper, cand)
 
@@ -574,16 +578,16 @@ class CollisionDistance(InequalityTerm):
             return float(ev.d.min())
         centre = np.sqrt(self._dsq)  # the core centres lie inside the shapes: an upper bound of each d
         lb = centre - self._bound_sum
-        _, d, *_ = self._narrow(np.flatnonzero(lb <= centre.min()))
-        return float(d.min())
+        _, out, _ = self._narrow(np.flatnonzero(lb <= centre.min()))
+        return float(out[:, O_D].min())
 
     def distances(self, kin: Kinematics) -> np.ndarray:
         """Exact distance (m) of every pair at the current state, in pair order (runs every pair's narrow phase)."""
         self._evaluate(kin)
         out = np.zeros(self.n_pairs)
         if self.n_pairs:
-            ids, d, *_ = self._narrow(np.arange(self.n_pairs))
-            out[ids] = d
+            ids, res, _ = self._narrow(np.arange(self.n_pairs))
+            out[ids] = res[:, O_D]
         return out
 
     def pair_reports(self, kin: Kinematics, all_pairs: bool = False) -> list[PairReport]:
@@ -600,14 +604,18 @@ class CollisionDistance(InequalityTerm):
         wb = np.full((P, 3), np.nan)
         n = np.full((P, 3), np.nan)
         fb = np.zeros(P, dtype=bool)
+        free = np.full((P, 2), -1, dtype=int)
         idx = np.arange(P) if all_pairs else ev.narrow_idx
         if idx.size:
-            ids, d_, n_, wa_, wb_, fb_ = self._narrow(idx)
-            d[ids], n[ids], wa[ids], wb[ids], fb[ids] = d_, n_, wa_, wb_, fb_
+            ids, res, fb_ = self._narrow(idx)
+            d[ids], n[ids], fb[ids] = res[:, O_D], res[:, O_N:O_N + 3], fb_
+            wa[ids], wb[ids] = res[:, O_WA:O_WA + 3], res[:, O_WB:O_WB + 3]
+            free[ids] = res[:, O_NFREE:O_NFREE + 2]
         active = np.zeros(P, dtype=bool)
         active[ev.idx] = True
         lb = np.sqrt(self._dsq) - self._bound_sum
-        return [PairReport(a, b, k, float(d[i]), float(lb[i]), wa[i], wb[i], n[i], bool(active[i]), bool(fb[i]))
+        return [PairReport(a, b, k, float(d[i]), float(lb[i]), wa[i], wb[i], n[i], bool(active[i]), bool(fb[i]),
+                           (int(free[i, 0]), int(free[i, 1])))
                 for i, ((a, b), k) in enumerate(zip(self._pair_names, self._kinds))]
 
     def __repr__(self) -> str:
