@@ -349,7 +349,7 @@ def test_distance_jacobian_and_rate_equal_finite_differences(panda):
                        - distances_at(term, panda, pin.integrate(panda.model, q, -e))) / (2 * h)
         fd_rate = (distances_at(term, panda, pin.integrate(panda.model, q, h * v))
                    - distances_at(term, panda, pin.integrate(panda.model, q, -h * v))) / (2 * h)
-        for k, p in enumerate(ids):
+        for k, p in enumerate(ids[:term.n_closest]):  # the pairs' closest points (then other witnesses)
             if d[k] < 5e-3:
                 continue
             scale = max(1e-2, np.abs(grad[:, p]).max())
@@ -376,7 +376,7 @@ def test_rows_are_the_task_point_formula(panda):
                                  influence_distance=0.3, second_order=False)
         rows = term.compute(kin)
         reports = {(r.body_a, r.body_b): r for r in term.pair_reports(kin)}
-        for k, p in enumerate(term.active_pairs):
+        for k, p in enumerate(term.active_pairs[:term.n_closest]):
             link_a, body_b = term.pair_names[p]
             rep = reports[(link_a, body_b)]
             n = rep.normal
@@ -433,7 +433,7 @@ def test_second_order_drift_equals_finite_differences(panda):
             ids, d, ddot = term.rates(kin)
             d2_model = -(rows.lower + term.kd * ddot + term.kp * (d - term.safety_distance))
             d2_fd = (d_at(h) - 2 * d_at(0.0) + d_at(-h)) / h ** 2
-            for k, p in enumerate(ids):
+            for k, p in enumerate(ids[:term.n_closest]):
                 if d[k] < 5e-3:
                     continue
                 err = abs(d2_model[k] - d2_fd[p])
@@ -471,7 +471,7 @@ def test_obstacle_velocity_enters_the_rate(panda):
             return out
 
         fd = (d_at(h) - d_at(-h)) / (2 * h)
-        for k, p in enumerate(ids):
+        for k, p in enumerate(ids[:term.n_closest]):
             if d[k] > 5e-3:
                 assert ddot[k] == pytest.approx(fd[p], rel=1e-4, abs=1e-7)
                 checked += 1
@@ -499,18 +499,18 @@ def test_row_keeps_a_direction_at_contact_and_in_penetration(panda):
         rows = term.compute(kin)
         (rep,) = [r for r in term.pair_reports(kin) if r.body_b == ball.name]
         assert rep.distance == pytest.approx(gap, abs=1e-9)
-        assert rows.C.shape[0] == 1 and np.linalg.norm(rows.C[0]) > 0.05
+        assert term.n_closest == 1 and np.linalg.norm(rows.C[0]) > 0.05
         assert np.all(np.isfinite(rows.lower))
         if gap > 0:
             separated = rep.normal
         else:
             assert rep.normal.dot(separated) > 0.99  # keeps pushing the hand out the way it came
     ball.set_pose(core_centre + out_dir * 3.0)
-    box.set_pose(core_centre)  # the hand's core inside the box: penetration depth from fcl
+    box.set_pose(core_centre)  # the hand's core inside the box: penetration depth (separating axes)
     kin = kinematics(panda, Q0)
     rows = term.compute(kin)
     (rep,) = [r for r in term.pair_reports(kin) if r.body_b == box.name]
-    assert rep.distance < 0 and rows.C.shape[0] == 1 and np.linalg.norm(rows.C[0]) > 0.05
+    assert rep.distance < 0 and term.n_closest == 1 and np.linalg.norm(rows.C[0]) > 0.05
 
 
 def test_distance_and_reports(panda):
@@ -529,7 +529,7 @@ def test_distance_and_reports(panda):
     assert len(reports) == term.n_pairs
     assert {r.kind for r in reports} == {"obstacle", "self"}
     active = [r for r in reports if r.active]
-    assert len(active) == term.compute(kin).C.shape[0]
+    assert len(active) == term.n_closest <= term.compute(kin).C.shape[0]
     assert all(r.distance < term.influence_distance for r in active)
     assert all(r.distance >= term.influence_distance for r in reports if not r.active)
 
@@ -715,8 +715,8 @@ def test_bad_input_gets_clear_exceptions(panda):
         CollisionDistance(panda, [ball], safety_distance=0.05, influence_distance=0.04)
     with pytest.raises(ts.InvalidParameterError, match="kp"):
         CollisionDistance(panda, [ball], kp=0.0)
-    with pytest.raises(ts.InvalidParameterError, match="narrow_phase"):
-        CollisionDistance(panda, [ball], narrow_phase="gjk")
+    with pytest.raises(ts.InvalidParameterError, match="witness_gap"):
+        CollisionDistance(panda, [ball], witness_gap=-0.01)
     with pytest.raises(ts.InvalidParameterError, match="fixed to the world"):
         CollisionDistance(panda, [ball], links=["panda_link0"])
     with pytest.raises(ts.InvalidParameterError, match="same joint"):

@@ -13,8 +13,9 @@ least-squares problem over the cores (``scipy.optimize.lsq_linear``, BVLS: a poi
 ``c + σ u`` with σ ∈ [−1, 1], or a box ``c + R x`` with ``|x_k| ≤ h_k``, minus the swept-sphere
 radii). Cases where the active bounds (the closest features) change within ±h are skipped (d is
 only C¹ there); the capsule–box feature combinations (segment interior or end × box face, edge
-or vertex) are each covered. Overlapping boxes (the separating-axis depth) are compared with
-python-fcl's penetration depth.
+or vertex) are each covered. The rows of the pairs' other witnesses are checked the same way
+against their sub-distance (a capsule's end against the other core, the core against a box's
+edge, a box's edge against the other box), which is never below the pair's distance.
 """
 
 from __future__ import annotations
@@ -53,10 +54,40 @@ def core(shape: Shape, pose: pin.SE3):
     return c, R, -h, h, 0.0
 
 
+def sub_cores(shape: Shape, pose: pin.SE3):
+    """The sub-shapes of a shape's core that the term's other witnesses use: a capsule's two ends (points
+    with its radius), a box's 12 edges (segments)."""
+    c, M, lo, hi, rho = core(shape, pose)
+    if shape.kind == "capsule":
+        return [(c + end * M[:, 0], np.zeros((3, 0)), np.zeros(0), np.zeros(0), rho) for end in (-1.0, 1.0)]
+    if shape.kind == "box":
+        edges = []
+        for k in range(3):
+            j1, j2 = (k + 1) % 3, (k + 2) % 3
+            for s1 in (-1.0, 1.0):
+                for s2 in (-1.0, 1.0):
+                    centre = c + s1 * hi[j1] * M[:, j1] + s2 * hi[j2] * M[:, j2]
+                    edges.append((centre, M[:, k:k + 1] * hi[k], -np.ones(1), np.ones(1), 0.0))
+        return edges
+    return []
+
+
+def witness_cores(sa, pa, sb, pb):
+    """Every sub-distance of the pair as a pair of cores: (sub-shape of a, core of b) and (core of a, sub-shape
+    of b); a box's sub-shapes are its edges, a capsule's its ends (the term's witnesses)."""
+    A, B = core(sa, pa), core(sb, pb)
+    return [(x, B) for x in sub_cores(sa, pa)] + [(A, y) for y in sub_cores(sb, pb)]
+
+
 def reference_distance(sa, pa, sb, pb):
     """Distance (m) of two separated shapes by bounded least squares over their cores, and the active set."""
-    ca, Ma, la, ua, ra = core(sa, pa)
-    cb, Mb, lb, ub, rb = core(sb, pb)
+    return core_distance(core(sa, pa), core(sb, pb))
+
+
+def core_distance(A, B):
+    """Distance (m) between two cores ``(c, M, lo, hi, ρ)`` (bounded least squares), and the active set."""
+    ca, Ma, la, ua, ra = A
+    cb, Mb, lb, ub, rb = B
     M = np.hstack([Ma, -Mb])
     if M.shape[1] == 0:
         return float(np.linalg.norm(ca - cb)) - ra - rb, ()
@@ -112,18 +143,19 @@ def make_scene(robot, rng, kind_a, kind_b, motion):
 
 
 def model_rates(term, robot, q, v, qdd):
-    """Pair → (d, ḋ, d̈ = C q̈ + drift + c) of the term's rows at (q, v)."""
+    """Per row: (pair, closest, d, ḋ, d̈ = C q̈ + drift + c, the pair's report) of the term at (q, v)."""
     kin = ts.Kinematics(robot.model)
     kin.update(q, v)
     rows = term.compute(kin)
     ids, d, ddot = term.rates(kin)
     drift = -(rows.lower + term.kd * ddot + term.kp * (d - term.safety_distance))
     reports = term.pair_reports(kin)
-    return {int(p): (d[k], ddot[k], rows.C[k].dot(qdd) + drift[k], reports[p]) for k, p in enumerate(ids)}
+    return [(int(p), k < term.n_closest, d[k], ddot[k], rows.C[k].dot(qdd) + drift[k], reports[p])
+            for k, p in enumerate(ids)]
 
 
-def reference_along(term, robot, obstacle, q, v, qdd, motion, t):
-    """Pair → (d, active set) of the reference distance at time t along the trajectory."""
+def poses_along(term, robot, obstacle, q, v, qdd, motion, t):
+    """Pair → (shape a, pose a, shape b, pose b) at time t along the trajectory."""
     qt = q + v * t + 0.5 * qdd * t * t  # revolute joints: q(t) in coordinates
     data = robot.model.createData()
     pin.framesForwardKinematics(robot.model, data, qt)
@@ -137,7 +169,7 @@ def reference_along(term, robot, obstacle, q, v, qdd, motion, t):
         else:
             sb = cm.shapes(LINK_B)[0]
             pb = link_pose(robot.model, data, robot, LINK_B, sb)
-        out[p] = reference_distance(sa, pa, sb, pb)
+        out[p] = (sa, pa, sb, pb)
     return out
 
 
@@ -151,26 +183,38 @@ def test_rate_and_acceleration_equal_finite_differences_of_the_distance(panda, k
     """d (1e-9 m), ḋ and d̈ of every row equal the reference distance and its central differences, for the
     pair type (kind_a on the hand) × (kind_b as an obstacle with the given motion, and on link2)."""
     rng = np.random.default_rng([KINDS.index(kind_a), KINDS.index(kind_b), ["static", "moving", "rotating"].index(motion)])
-    checked = {"obstacle": 0, "self": 0}
+    checked = {"obstacle": 0, "self": 0, "witness": 0}
     features = set()
     trials = 0
-    while min(checked.values()) < 12 and trials < 150:
+    while min(checked["obstacle"], checked["self"]) < 12 and trials < 150:
         trials += 1
         term, obstacle, q, v, qdd, motion_terms = make_scene(panda, rng, kind_a, kind_b, motion)
         model = model_rates(term, panda, q, v, qdd)
-        ref = {t: reference_along(term, panda, obstacle, q, v, qdd, motion_terms, t) for t in (-H, 0.0, H)}
-        for p, (d, ddot, dd2, report) in model.items():
-            (d_m, act_m), (d_0, act_0), (d_p, act_p) = ref[-H][p], ref[0.0][p], ref[H][p]
+        poses = {t: poses_along(term, panda, obstacle, q, v, qdd, motion_terms, t) for t in (-H, 0.0, H)}
+        for p, closest, d, ddot, dd2, report in model:
+            if closest:
+                ref = [reference_distance(*poses[t][p]) for t in (-H, 0.0, H)]
+            else:  # another witness: the sub-distance whose value it has
+                subs = [witness_cores(*poses[t][p]) for t in (-H, 0.0, H)]
+                values = [core_distance(*pair)[0] for pair in subs[1]]
+                j = int(np.argmin(np.abs(np.array(values) - d)))
+                assert abs(values[j] - d) < 1e-9, (term.pair_names[p], d, sorted(values)[:4])
+                assert d >= report.distance - 1e-12  # a sub-distance is never below the pair's distance
+                ref = [core_distance(*subs[i][j]) for i in range(3)]
+            (d_m, act_m), (d_0, act_0), (d_p, act_p) = ref
             if d_0 < 2e-3 or not act_m == act_0 == act_p:
                 continue  # touching, or the closest features change within ±h (d is only C¹ there)
             assert d == pytest.approx(d_0, abs=1e-9)
             fd1 = (d_p - d_m) / (2 * H)
             fd2 = (d_p - 2 * d_0 + d_m) / H ** 2
             assert ddot == pytest.approx(fd1, rel=1e-5, abs=1e-6), term.pair_names[p]
-            assert dd2 == pytest.approx(fd2, rel=2e-3, abs=2e-3), (term.pair_names[p], report.free, dd2, fd2)
-            checked[term.pair_kinds[p]] += 1
-            features.add(report.free)
-    assert min(checked.values()) >= 12, checked
+            assert dd2 == pytest.approx(fd2, rel=2e-3, abs=2e-3), (term.pair_names[p], closest, report.free, dd2, fd2)
+            checked[term.pair_kinds[p] if closest else "witness"] += 1
+            if closest:
+                features.add(report.free)
+    assert min(checked["obstacle"], checked["self"]) >= 12, checked
+    if kind_a != "sphere" or kind_b != "sphere":
+        assert checked["witness"] >= 5, checked
     if {kind_a, kind_b} == {"capsule", "box"}:
         # The segment's end or interior against the box's face, edge or vertex.
         seg_side = 0 if kind_a == "capsule" else 1

@@ -587,6 +587,163 @@ def remember_normals(prev, ids, n):
         prev[p, 3] = 1.0
 
 
+# ---------------------------------------------------------------- the other witnesses of a pair
+@njit(**_INLINE)
+def _closest_segments(ca, ua, cb, ub):
+    """``(σ, τ, p_a, p_b)``: closest points of the segments ``ca + σ ua`` and ``cb + τ ub`` (σ, τ ∈ [−1, 1];
+    Ericson 5.1.9, as in :func:`_segments_pair`; a zero half axis is a point)."""
+    r = _sub(ca, cb)
+    a, e, b = _dot(ua, ua), _dot(ub, ub), _dot(ua, ub)
+    c, f = _dot(ua, r), _dot(ub, r)
+    sig = _clamp1((b * f - c * e) / max(a * e - b * b, _TINY))
+    tau = _clamp1((b * sig + f) / max(e, _TINY))
+    sig = _clamp1((b * tau - c) / max(a, _TINY))
+    return sig, tau, _axpy(sig, ua, ca), _axpy(tau, ub, cb)
+
+
+@njit(**_INLINE)
+def _is_new(buf, k, k0, main, r):
+    """True if the witness points of ``buf[k]`` differ (by more than 1e-7 m) from the pair's closest points
+    ``main[r]`` and from the witnesses ``buf[k0:k]`` already kept for the pair."""
+    wa, wb = _row(buf, k, O_WA), _row(buf, k, O_WB)
+    if _norm(_sub(wa, _row(main, r, O_WA))) + _norm(_sub(wb, _row(main, r, O_WB))) < 1e-7:
+        return False
+    for j in range(k0, k):
+        if _norm(_sub(wa, _row(buf, j, O_WA))) + _norm(_sub(wb, _row(buf, j, O_WB))) < 1e-7:
+            return False
+    return True
+
+
+@njit(**_INLINE)
+def _put_oriented(buf, k, dist, n, ps, pb, rho, seg_side):
+    """A segment–box result ``n`` (from the box to the segment), the core point ``ps`` and box point ``pb``,
+    written with the pair's orientation (n from body b to body a)."""
+    w_s = _sub(ps, _scale(rho, n))
+    if seg_side == 0:
+        _put_pair(buf, k, dist, n, w_s, pb)
+    else:
+        _put_pair(buf, k, dist, _scale(-1.0, n), pb, w_s)
+
+
+@njit(**_INLINE)
+def _segment_box_witnesses(p, I, K, CU, Rt, main, r, limit, buf, k, work):
+    """Sphere/capsule–box pair: the segment's two ends against the box and the segment against the 12 edges."""
+    s, bx = I[p, I_SEG], I[p, I_BOX]
+    c, u, bc = _vec(CU, s, 0), _vec(CU, s, 1), _vec(CU, bx, 0)
+    h = _row(K, p, K_BOX_H)
+    rho = K[p, K_SEG_RHO]
+    seg_side = 0 if s == I[p, I_A] else 1
+    k0 = k
+    zero = (0.0, 0.0, 0.0)
+    if _dot(u, u) > 0.0:
+        for end in (-1.0, 1.0):
+            ps, pb, _, x = _segment_box(_axpy(end, u, c), zero, bc, Rt, bx, h, work)
+            gap = _norm(_sub(ps, pb))
+            if gap > _CONTACT and gap - rho < limit:
+                _put_oriented(buf, k, gap - rho, _scale(1.0 / gap, _sub(ps, pb)), ps, pb, rho, seg_side)
+                buf[k, O_NFREE + seg_side] = 0.0
+                _put_box_point(buf, k, 1 - seg_side, Rt, bx, x, h)
+                if _is_new(buf, k, k0, main, r):
+                    k += 1
+    for ax in range(3):
+        j1, j2 = (ax + 1) % 3, (ax + 2) % 3
+        b1, b2, ue = _axis(Rt, bx, j1), _axis(Rt, bx, j2), _scale(h[ax], _axis(Rt, bx, ax))
+        for s1 in (-1.0, 1.0):
+            for s2 in (-1.0, 1.0):
+                ce = _axpy(s2 * h[j2], b2, _axpy(s1 * h[j1], b1, bc))
+                sig, tau, ps, pe = _closest_segments(c, u, ce, ue)
+                gap = _norm(_sub(ps, pe))
+                if gap > _CONTACT and gap - rho < limit:
+                    _put_oriented(buf, k, gap - rho, _scale(1.0 / gap, _sub(ps, pe)), ps, pe, rho, seg_side)
+                    _put_segment(buf, k, seg_side, u, sig)
+                    _put_segment(buf, k, 1 - seg_side, _axis(Rt, bx, ax), tau)
+                    if _is_new(buf, k, k0, main, r):
+                        k += 1
+    return k
+
+
+@njit(**_INLINE)
+def _box_box_witnesses(p, I, K, CU, Rt, main, r, limit, buf, k, work):
+    """Box–box pair: each of the 24 edge–box distances (the edges of each box against the other box)."""
+    A, B = I[p, I_A], I[p, I_B]
+    ha, hb = _row(K, p, K_BOX_HA), _row(K, p, K_BOX_H)
+    k0 = k
+    for side in range(2):
+        X, Y = (A, B) if side == 0 else (B, A)
+        hx, hy = (ha, hb) if side == 0 else (hb, ha)
+        cx, cy = _vec(CU, X, 0), _vec(CU, Y, 0)
+        for ax in range(3):
+            j1, j2 = (ax + 1) % 3, (ax + 2) % 3
+            b1, b2 = _axis(Rt, X, j1), _axis(Rt, X, j2)
+            u = _scale(hx[ax], _axis(Rt, X, ax))
+            for s1 in (-1.0, 1.0):
+                for s2 in (-1.0, 1.0):
+                    ce = _axpy(s2 * hx[j2], b2, _axpy(s1 * hx[j1], b1, cx))
+                    pe, qe, sig, x = _segment_box(ce, u, cy, Rt, Y, hy, work)
+                    gap = _norm(_sub(pe, qe))
+                    if gap > _CONTACT and gap < limit:
+                        _put_oriented(buf, k, gap, _scale(1.0 / gap, _sub(pe, qe)), pe, qe, 0.0, side)
+                        _put_segment(buf, k, side, _axis(Rt, X, ax), sig)
+                        _put_box_point(buf, k, 1 - side, Rt, Y, x, hy)
+                        if _is_new(buf, k, k0, main, r):
+                            k += 1
+    return k
+
+
+@njit(**_INLINE)
+def _segments_witnesses(p, I, K, CU, main, r, limit, buf, k):
+    """Sphere/capsule pair: each end of each core segment against the other core."""
+    a, b = I[p, I_A], I[p, I_B]
+    rho_a, rho_b, rho = K[p, K_RHO_A], K[p, K_RHO_B], K[p, K_RHO_SUM]
+    k0 = k
+    for side in range(2):
+        X, Y = (a, b) if side == 0 else (b, a)
+        cx, ux, cy, uy = _vec(CU, X, 0), _vec(CU, X, 1), _vec(CU, Y, 0), _vec(CU, Y, 1)
+        if _dot(ux, ux) == 0.0:
+            continue
+        for end in (-1.0, 1.0):
+            P = _axpy(end, ux, cx)
+            tau = _clamp1(_dot(uy, _sub(P, cy)) / max(_dot(uy, uy), _TINY))
+            q = _axpy(tau, uy, cy)
+            pa, pb = (P, q) if side == 0 else (q, P)
+            delta = _sub(pa, pb)
+            gap = _norm(delta)
+            if gap > _CONTACT and gap - rho < limit:
+                n = _scale(1.0 / gap, delta)
+                _put_pair(buf, k, gap - rho, n, _sub(pa, _scale(rho_a, n)), _axpy(rho_b, n, pb))
+                buf[k, O_NFREE + side] = 0.0
+                _put_segment(buf, k, 1 - side, uy, tau)
+                if _is_new(buf, k, k0, main, r):
+                    k += 1
+    return k
+
+
+@njit(**_INLINE)
+def _witnesses(p, I, K, CU, Rt, main, r, limit, buf, k, work):
+    """The other local witnesses of pair ``p`` closer than ``limit`` (m), appended to ``buf`` from row ``k``;
+    returns the next free row.
+
+    The distance of a pair is the smallest of a few *sub-distances*, each the distance between
+    two sub-shapes (points and segments of the cores, the boxes' edges) and so never below it:
+    for sphere/capsule pairs the core segment against the other core and each end against it;
+    for sphere/capsule–box pairs the segment against the box, each end against the box, and the
+    segment against each edge; for box–box pairs each edge of each box against the other box.
+    Where the closest points jump (a segment turning through parallel to a face or an edge,
+    the closest edge of a box switching) d has a kink: ḋ drops at once, and a row on d alone
+    meets the new branch too late. Each sub-distance that comes within ``limit`` gets its own row
+    (exact, with its own closest features); a barrier on every branch keeps their minimum, d,
+    safe through the kinks. Witnesses that coincide with the closest points are left out.
+    """
+    method = I[p, I_METHOD]
+    if method == M_SEGMENTS:
+        return _segments_witnesses(p, I, K, CU, main, r, limit, buf, k)
+    if method == M_BOX:
+        return _segment_box_witnesses(p, I, K, CU, Rt, main, r, limit, buf, k, work)
+    if method == M_BOXES:
+        return _box_box_witnesses(p, I, K, CU, Rt, main, r, limit, buf, k, work)
+    return k
+
+
 # ---------------------------------------------------------------- rows
 @njit(**_INLINE)
 def _side(n, P, t, T):
@@ -760,23 +917,27 @@ def rows(ids, out, I, K, CU, J, dJ, v, masks, obs, safety, kp, kd, second):
 
 
 # ---------------------------------------------------------------- one evaluation
+#: Most witnesses one pair can add (box–box: 24 edge–box distances).
+MAX_WITNESSES = 24
+
+
 @njit(cache=True, nogil=True)
 def evaluate(H, core_local, Rt_local, robot_slot, CU, Rt, I, K, broad_sq, prev,
-             J, dJ, v, masks, obs, influence, safety, kp, kd, second, dsq, narrow, status):
-    """One evaluation of the term: world cores, broad phase, closed-form narrow phase, rows.
+             J, dJ, v, masks, obs, influence, safety, kp, kd, second, gap, dsq, narrow, status):
+    """One evaluation of the term: world cores, broad phase, closed-form narrow phase, witnesses, rows.
 
     Writes the robot bodies' world cores and rotations into ``CU`` and ``Rt`` (from the joint
     placements ``H``, the cores ``core_local`` (n_robot, 4, 2: homogeneous centre and half axis
     in the joint frame) and the shape rotations ``Rt_local`` (joint → shape)), every pair's
     squared core-centre distance into ``dsq`` (P,), and for the broad-phase candidates (pairs
     with ``dsq < broad_sq``) the narrow phase into ``narrow`` (P, ``N_OUT``) and the status into
-    ``status`` (P,), candidate by candidate.
+    ``status`` (P,), candidate by candidate; the candidates' normals become the contact memory
+    ``prev`` of the next evaluation (:func:`remember_normals`, kept when there is no candidate).
 
-    Returns ``(n_fcl, cand, rows_ids, C, R)``: the number of candidates that need python-fcl,
-    the candidates and, only when ``n_fcl == 0``, the rows of :func:`rows` for the candidates
-    with ``d < influence`` (else empty); then the candidates' normals are also the contact
-    memory ``prev`` of the next evaluation (:func:`remember_normals`, kept when there is no
-    candidate).
+    Returns ``(cand, ids, n_closest, C, R)``: the candidates, then the pair of every row: first
+    the ``n_closest`` rows of the pairs' closest points (the candidates with ``d < influence``),
+    then those of the other witnesses (:func:`_witnesses`) closer than ``min(d + gap,
+    influence)`` (m); ``C`` and ``R`` as :func:`rows` gives them.
     """
     for i in range(robot_slot.shape[0]):
         k = robot_slot[i]
@@ -798,23 +959,19 @@ def evaluate(H, core_local, Rt_local, robot_slot, CU, Rt, I, K, broad_sq, prev,
         if s < broad_sq[p]:
             cand[m] = p
             m += 1
-    n_fcl = 0
     n_rows = 0
     work = np.empty(18)
     for r in range(m):
-        st = _narrow_pair(cand[r], I, K, CU, Rt, prev, narrow, r, work)
-        status[r] = st
-        if st == S_FCL:
-            n_fcl += 1
-        elif narrow[r, O_D] < influence:
+        status[r] = _narrow_pair(cand[r], I, K, CU, Rt, prev, narrow, r, work)
+        if narrow[r, O_D] < influence:
             n_rows += 1
     cand = cand[:m].copy()
-    if n_fcl:
-        return n_fcl, cand, np.zeros(0, dtype=np.intp), np.zeros((0, J.shape[1])), np.zeros((4, 0))
     if m:
         remember_normals(prev, cand, narrow[:, O_N:O_N + 3])
-    ids = np.empty(n_rows, dtype=np.intp)
-    sel = np.empty((n_rows, N_OUT))
+    # The pairs' closest points first, then the other witnesses.
+    n_max = n_rows * (1 + MAX_WITNESSES) if gap > 0.0 else n_rows
+    sel = np.empty((n_max, N_OUT))
+    ids = np.empty(n_max, dtype=np.intp)
     k = 0
     for r in range(m):
         if narrow[r, O_D] < influence:
@@ -822,5 +979,14 @@ def evaluate(H, core_local, Rt_local, robot_slot, CU, Rt, I, K, broad_sq, prev,
             for j in range(N_OUT):
                 sel[k, j] = narrow[r, j]
             k += 1
-    C, R = rows(ids, sel, I, K, CU, J, dJ, v, masks, obs, safety, kp, kd, second)
-    return n_fcl, cand, ids, C, R
+    n_closest = k
+    if gap > 0.0:
+        for r in range(m):
+            if narrow[r, O_D] < influence and status[r] == S_OK:
+                k_next = _witnesses(cand[r], I, K, CU, Rt, narrow, r, min(narrow[r, O_D] + gap, influence),
+                                    sel, k, work)
+                for j in range(k, k_next):
+                    ids[j] = cand[r]
+                k = k_next
+    C, R = rows(ids[:k], sel[:k], I, K, CU, J, dJ, v, masks, obs, safety, kp, kd, second)
+    return cand, ids[:k].copy(), n_closest, C, R

@@ -24,16 +24,51 @@ surface point's own centripetal acceleration along n, ``ρ |ω × n|²``, is not
 a change of d: a capsule spinning about its axis keeps its distance.
 
 *Second order* (``second_order=True``, default). ``c`` collects what the rigid
-drift misses because the normal turns and the witness points slide: for
-sphere/capsule pairs (core distance δ = d + ρ_a + ρ_b)::
+drift misses because the normal turns and the closest points slide. It is exact
+(the envelope theorem over the free parameters of the two closest features,
+:func:`taskstack.collision._kernels.second_order`)::
 
-    c = |Δ̇⊥|²/δ − gᵀ H⁻¹ g                        (see :func:`taskstack.collision._kernels._curvature`)
+    c = |Δ̇⊥|²/δ − gᵀ H⁻¹ g,   g = n·Δ_xt + Δ̇⊥·Δ_x/δ,   H = Δ_xᵀΔ_x/δ          (m/s²)
 
-— the normal's rotation (≥ 0) minus the sliding along the capsule axes (≥ 0),
-exact by the envelope theorem. It is not small: several m/s² at 0.5 m/s past a
-16 cm hand capsule, enough to let a first-order row (``c = 0``, the classical
+with ``δ = d + ρ_a + ρ_b`` the core distance (m), ``Δ̇`` the relative velocity of
+the core points as material points (m/s), and ``x`` the free parameters: along a
+capsule's axis while its closest point is inside the segment (none at an end or
+for a sphere), along a box face (2), a box edge (1), a box vertex (0), each
+moving its point along a material direction ``t`` of its body (``Δ_x = ±t``,
+``Δ_xt = ±ω × t``, in the world frame at the current instant). The first term is
+the normal's rotation (≥ 0), the second the sliding of the closest points (≥ 0).
+It covers every pair the closed form handles: sphere/capsule pairs, sphere/
+capsule–box pairs (each combination of segment interior | end with box face |
+edge | vertex), box–box pairs (an edge of one box against the other), robot–
+obstacle and self pairs, static, moving and rotating obstacles, and penetration
+of a core or a box into a box (the separating-axis saddle point, δ < 0). Free
+features that are exactly parallel (a segment lying on a face: d has a kink
+there) make H singular; the solve is regularized, which gives a large negative
+``c`` (the safe side). It is not small: several m/s² at 0.5 m/s past a 16 cm
+hand capsule, enough to let a first-order row (``c = 0``, the classical
 approximation, ``second_order=False``) lose a centimetre of the safety distance.
-Pairs with a box or a cylinder use ``c = 0`` (first order).
+Without a second-order term (``c = 0``, first order): pairs whose sphere/capsule
+cores meet (contact fallback, see *Contact*).
+
+*Kinks.* Where the closest points jump — a capsule turning through parallel to
+a box face or to another capsule, the closest edge of a box switching — d is the
+minimum of two branches and ḋ drops at once: a row on the closest points alone
+meets the new branch too late (a box scene lost 6 mm that way). The distance
+of a pair is the smallest of a few sub-distances between sub-shapes (the core
+segment's ends, the box edges; :func:`taskstack.collision._kernels._witnesses`),
+each never below d; every one within ``d + witness_gap`` (and ``d_influence``)
+gets a row of its own, exact like the closest points' row. A barrier on each
+branch keeps their minimum safe; a branch entering at ``e ≥ witness_gap`` is
+stopped like a pair entering the influence zone (relative approach speeds up
+to ``√k_p · witness_gap``, 0.3 m/s by default; ``witness_gap = d_influence``
+gives every branch its row).
+
+*Cylinders* take part as their enclosing capsule (the core segment along the
+axis, radius r): d is then the distance to that capsule, never above the
+distance to the cylinder, and its row is exact, so keeping it above ``d_s``
+keeps the cylinder there too — conservative by at most r beyond the flat ends
+(0 along the side). (An exact cylinder model would need its rim's curvature and
+features that fcl's GJK witness points are too inexact to separate.)
 
 The barrier asks ``d`` to behave at least as well as a critically damped
 second-order system converging to the safety distance ``d_s``::
@@ -51,18 +86,18 @@ the joints can deliver the deceleration (the joint bounds may not allow it).
 
 **Implementation per step** (cost matters: this runs inside every control step).
 Steps 2–4 are one compiled call (:func:`taskstack.collision._kernels.evaluate`,
-numba) over precomputed pair tables; only python-fcl pairs go back to Python:
+numba) over precomputed pair tables:
 
 1. the step's :class:`~taskstack.kinematics.Kinematics` gives every joint
    placement and the spatial Jacobian ``ᴬJ``, and ``ᴬJ̇`` once per update
    (:meth:`~taskstack.kinematics.Kinematics.jacobian_time_variation`, shared);
 2. broad phase over all pairs: a lower bound of ``d`` from bounding spheres
    of the shapes' cores; only pairs whose bound is below ``d_influence`` go on;
-3. narrow phase: sphere/capsule pairs and sphere/capsule–box pairs in closed
-   form (exact; the algorithms of :mod:`taskstack.collision.geometry`), the
-   rest (box–box, cylinders, and a capsule core inside a box) through
-   python-fcl with preallocated objects whose transforms are refreshed only
-   for bodies of those pairs (``narrow_phase="fcl"`` sends every pair to fcl);
+3. narrow phase in closed form, exact, with the closest features: core–core
+   pairs (closest points of the core segments of spheres, capsules and
+   cylinders), core–box pairs (segment against box), box–box pairs (the 24
+   edge–box queries of the two boxes), and penetration into a box by the
+   separating axis theorem; then the other witnesses of the pairs in range;
 4. rows for the pairs with ``d < d_influence``: for a side on a link of
    parent joint j with drift point p, ``s = [n; p × n]``, the joint's spatial
    twist ``(v_s, ω) = ᴬJ_j v`` and drift ``A = ᴬJ̇_j v``::
@@ -72,13 +107,12 @@ numba) over precomputed pair tables; only python-fcl pairs go back to Python:
    which equals the task-point formula above (``ᴬJ_j``: joint j's columns of
    ``ᴬJ``, zero elsewhere).
 
-**Contact.** When the witness points coincide (contact, fcl penetration) or
-the cores of two swept spheres meet, the normal cannot be read from the
-geometry; the row then uses the pair's normal of the previous step, else the
-direction between the closest points of the shapes' cores (capsule axes,
-sphere centres, box centres), else between the centres. For sphere/capsule
-pairs the core direction stays exact in penetration. The row is never zero
-for lack of a direction.
+**Contact.** When the cores of two swept spheres meet the normal cannot be read
+from the geometry; the row then uses the pair's normal of the previous step,
+else the direction between the closest points of the cores (capsule axes,
+sphere centres), else between the centres, and has no second-order term: such
+a row pushes the shapes apart (a recovery row: the safety distance is lost
+already). The row is never zero for lack of a direction.
 """
 
 from __future__ import annotations
@@ -94,15 +128,13 @@ from ..exceptions import InvalidParameterError, UnknownFrameError
 from ..inequalities import InequalityTerm
 from ..kinematics import Kinematics
 from . import _kernels
-from ._kernels import (I_METHOD, K_AE, K_BOX_H, K_BOX_HA, K_BOX_R, K_DRIFT_A, K_DRIFT_B, K_E, K_INV_A, K_INV_E,
-                       K_RHO_A, K_RHO_B, K_RHO_SUM, K_SEG_RHO, M_BOX, M_BOXES, M_FCL, M_SEGMENTS, N_I, N_K, N_OUT,
-                       O_D, O_N, O_NFREE, O_WA, O_WB, S_FALLBACK, S_FCL)
-from .geometry import FCL_RANK, fcl_query
+from ._kernels import (K_AE, K_BOX_H, K_BOX_HA, K_BOX_R, K_DRIFT_A, K_DRIFT_B, K_E, K_INV_A, K_INV_E,
+                       K_RHO_A, K_RHO_B, K_RHO_SUM, K_SEG_RHO, M_BOX, M_BOXES, M_SEGMENTS, N_I, N_K, N_OUT,
+                       O_D, O_N, O_NFREE, O_WA, O_WB, S_FALLBACK)
 from .obstacles import Obstacle
 from .pairs import PairSelection, select_self_collision_pairs
 from .shapes import RobotCollisionModel, Shape, robot_collision_model
 
-NARROW_PHASES = ("auto", "fcl")
 
 class PairReport(NamedTuple):
     """Diagnostics of one pair at the last evaluated step (for plots and logs).
@@ -119,7 +151,7 @@ class PairReport(NamedTuple):
         fallback: True if the normal came from the contact fallback.
         free: Free parameters of the closest features on a and on b (segment interior 1, end 0;
             box face 2, edge 1, vertex 0), as used by the second-order term; ``(-1, -1)``: no
-            second-order term (cores meeting, python-fcl pairs, skipped pairs).
+            second-order term (cores meeting, skipped pairs).
     """
 
     body_a: str
@@ -150,6 +182,7 @@ class _Evaluation(NamedTuple):
     lower: np.ndarray
     upper: np.ndarray
     narrow_idx: np.ndarray  # pairs that went through the narrow phase
+    n_closest: int  # the first n_closest rows are the pairs' closest points, the rest other witnesses
 
 
 _E0 = np.zeros(0)
@@ -178,19 +211,20 @@ class CollisionDistance(InequalityTerm):
         influence_distance: ``d_influence`` (m) > ``d_s``: pairs farther apart get no row.
         kp: ``k_p`` (1/s²) > 0.
         kd: ``k_d`` (1/s) ≥ 0; default ``2√k_p`` (critically damped).
-        narrow_phase: ``"auto"`` (closed form for sphere/capsule pairs and sphere/capsule–box
-            pairs, python-fcl for the rest) or ``"fcl"`` (python-fcl for every pair).
+        witness_gap: ``g`` (m) ≥ 0: the other local witnesses of a pair (segment ends, box
+            edges; see *Kinks* in the module docstring) within ``d + g`` of the pair's distance
+            get rows of their own; 0 gives one row per pair.
         second_order: Include the normal's rotation and the witness points' sliding in d̈
-            (exact for sphere/capsule pairs; see the module docstring). False gives the
+            (exact for every pair; see the module docstring). False gives the
             classical first-order row: less safe at speed, and hardly cheaper now that the
             rows are compiled (under a microsecond for 20 rows).
-        contact_tolerance: Distance (m) at or below which the normal is not read from fcl's
-            witness points (see the module docstring).
         name: Term name.
 
     Attributes:
         active_pairs: Pair indices (into :attr:`pair_names`) of the rows of the last
-            evaluated step, in row order.
+            evaluated step, in row order: first one row per pair with ``d < d_influence`` (its
+            closest points), then the rows of other witnesses (a pair appears again there).
+        n_closest: How many leading rows of the last evaluated step are closest-point rows.
 
     Raises:
         InvalidParameterError: negative ``d_s``, ``d_influence ≤ d_s``, non-positive ``k_p``,
@@ -203,7 +237,7 @@ class CollisionDistance(InequalityTerm):
                  self_collision: bool | PairSelection | Sequence[tuple[str, str]] = False,
                  collision_model: RobotCollisionModel | None = None, safety_distance: float = 0.05,
                  influence_distance: float = 0.15, kp: float = 100.0, kd: float | None = None,
-                 narrow_phase: str = "auto", second_order: bool = True, contact_tolerance: float = 1e-6,
+                 witness_gap: float = 0.03, second_order: bool = True,
                  name: str | None = None):
         super().__init__(robot.nv, name)
         self.robot = robot
@@ -217,10 +251,7 @@ class CollisionDistance(InequalityTerm):
                 f"influence_distance must be > safety_distance ({self.safety_distance!r} m), got {influence_distance!r}")
         self.kp = as_scalar("kp", kp, minimum=0.0, strict=True)
         self.kd = 2.0 * np.sqrt(self.kp) if kd is None else as_scalar("kd", kd, minimum=0.0)
-        self.contact_tolerance = as_scalar("contact_tolerance", contact_tolerance, minimum=0.0)
-        if narrow_phase not in NARROW_PHASES:
-            raise InvalidParameterError(f"unknown narrow_phase {narrow_phase!r}; valid: {', '.join(NARROW_PHASES)}")
-        self.narrow_phase = narrow_phase
+        self.witness_gap = as_scalar("witness_gap", witness_gap, minimum=0.0)
         cm = robot_collision_model(robot) if collision_model is None else collision_model
         if not isinstance(cm, RobotCollisionModel):
             raise InvalidParameterError(f"collision_model must be a RobotCollisionModel, got {collision_model!r}")
@@ -312,16 +343,13 @@ class CollisionDistance(InequalityTerm):
         bound = rho + half  # bounding-sphere radius about the core centre
         self._bound_sum = bound[pa] + bound[pb]
         self._broad_sq = (self._bound_sum + self.influence_distance) ** 2
-        exact = np.array([b.shape.exact_core for b in bodies], dtype=bool)
+        # Spheres, capsules and cylinders take part as their cores (a cylinder as its enclosing capsule).
+        exact = np.array([b.shape.kind != "box" for b in bodies], dtype=bool)
         is_box = np.array([b.shape.kind == "box" for b in bodies], dtype=bool)
         ea, eb = exact[pa], exact[pb]
-        method = np.full(P, M_FCL, dtype=np.intp)
-        if narrow_phase == "auto":
-            # Closed form: sphere/capsule pairs, sphere/capsule–box pairs (the box taking the place of a core)
-            # and box–box pairs.
-            method[(ea & is_box[pb]) | (is_box[pa] & eb)] = M_BOX
-            method[ea & eb] = M_SEGMENTS
-            method[is_box[pa] & is_box[pb]] = M_BOXES
+        method = np.full(P, M_SEGMENTS, dtype=np.intp)  # core–core pairs
+        method[(ea & is_box[pb]) | (is_box[pa] & eb)] = M_BOX  # core–box
+        method[is_box[pa] & is_box[pb]] = M_BOXES
         seg = np.where(ea, pa, pb)  # box closed form: the segment side (body b when a is the box)
         box = np.where(ea, pb, pa)
         hbox = np.zeros((nb, 3))  # every body as a box: half extents, and the radius around them
@@ -329,7 +357,7 @@ class CollisionDistance(InequalityTerm):
         for i, b in enumerate(bodies):
             if b.shape.kind == "box":
                 hbox[i] = 0.5 * np.asarray(b.shape.size)
-            elif b.shape.exact_core:
+            else:
                 hbox[i, 2] = b.shape.half_length
                 rbox[i] = b.shape.radius
         a2, e2 = half[pa] ** 2, half[pb] ** 2  # |u_a|², |u_b|²: half axes have a fixed length
@@ -348,8 +376,6 @@ class CollisionDistance(InequalityTerm):
         K[:, K_DRIFT_A] = rbox[pa]
         K[:, K_DRIFT_B] = rbox[pb]
         self._K = K
-        self._swap = np.array([FCL_RANK[bodies[i].shape.kind] > FCL_RANK[bodies[j].shape.kind]
-                               for i, j in zip(pa, pb)], dtype=bool)
         # Robot bodies' cores in their joint frames, homogeneous: columns (centre, 1) and (half axis, 0).
         self._core_local = np.zeros((n_robot, 4, 2))
         for i, b in enumerate(bodies[:n_robot]):
@@ -391,15 +417,11 @@ class CollisionDistance(InequalityTerm):
         self._dsq = np.zeros(P)
         self._narrow_out = np.zeros((P, N_OUT))
         self._status = np.zeros(P, dtype=np.int8)
-        # python-fcl objects, created on first use; transforms refreshed once per step (per version) per body.
-        self._fcl_objects: list = [None] * nb
-        self._fcl_stamp = [-1] * nb
-        self._fcl_result = None
-        self._stamp = 0
         self._cache_key = None
         self._cache_kin = None
         self._cache: _Evaluation | None = None
         self.active_pairs = np.zeros(0, dtype=np.intp)
+        self.n_closest = 0
         self._empty_C = np.zeros((0, nv))
 
     # ------------------------------------------------------------- inspection
@@ -443,75 +465,11 @@ class CollisionDistance(InequalityTerm):
         for k, M in self._oMi_refs:
             H[k] = M.np
 
-    def _fcl_object(self, body: int):
-        obj = self._fcl_objects[body]
-        if obj is None:
-            import fcl
-
-            obj = self._fcl_objects[body] = fcl.CollisionObject(self._bodies[body].shape.fcl_geometry(), fcl.Transform())
-        b = self._bodies[body]
-        stamp = self.obstacles[body - self._n_robot].version if b.joint < 0 else self._stamp
-        if self._fcl_stamp[body] != stamp:
-            self._fcl_stamp[body] = stamp
-            if b.joint < 0:
-                pose = self.obstacles[body - self._n_robot].shape_pose
-                obj.setRotation(pose.rotation)
-                obj.setTranslation(pose.translation)
-            else:
-                Hj = self._H[self._body_slot[body]]
-                rot = Hj[:3, :3]
-                obj.setRotation(rot.dot(b.placement.rotation))
-                obj.setTranslation(rot.dot(b.placement.translation) + Hj[:3, 3])
-        return obj
-
-    def _narrow_fcl(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """python-fcl for pairs ``idx`` (sphere < capsule < box < cylinder order for fcl's dedicated solvers):
-        ``(out, fallback)``, narrow-phase rows (columns ``O_*`` of :mod:`taskstack.collision._kernels`) and
-        whether the normal came from the contact fallback."""
-        import fcl
-
-        if self._fcl_result is None:
-            self._fcl_result = fcl.DistanceResult()
-        res = self._fcl_result
-        pa, pb, swap = self._pa, self._pb, self._swap
-        out = np.zeros((idx.size, N_OUT))
-        d, wa, wb = out[:, O_D], out[:, O_WA:O_WA + 3], out[:, O_WB:O_WB + 3]
-        for r, p in enumerate(idx.tolist()):
-            oa, ob = self._fcl_object(int(pa[p])), self._fcl_object(int(pb[p]))
-            if swap[p]:
-                d[r], wb[r], wa[r] = fcl_query(ob, oa, res)
-            else:
-                d[r], wa[r], wb[r] = fcl_query(oa, ob, res)
-        diff = wa - wb
-        sep = np.sqrt((diff * diff).dot(_ONES3))
-        tol = self.contact_tolerance
-        # Contact or penetration: fcl's witness points give no reliable direction there.
-        sep_ok = (d > tol) & (sep > tol) & (sep > 1e-9)
-        n = out[:, O_N:O_N + 3]
-        n[sep_ok] = diff[sep_ok] / sep[sep_ok, None]
-        for k in np.flatnonzero(~sep_ok).tolist():
-            n[k] = _kernels.contact_normal(int(idx[k]), self._I, self._CU, self._prev)
-        out[:, O_NFREE:O_NFREE + 2] = -1.0
-        return out, ~sep_ok
-
     def _narrow(self, idx: np.ndarray):
-        """``(idx, out, fallback)`` for pairs ``idx`` (narrow-phase rows, columns ``O_*``), reordered: closed-form
-        pairs first, then fcl."""
+        """``(idx, out, fallback)``: the narrow phase of pairs ``idx`` (rows with columns ``O_*`` of
+        :mod:`taskstack.collision._kernels`) and whether each normal came from the contact fallback."""
         out, status = _kernels.narrow_phase(idx, self._I, self._K, self._CU, self._Rt, self._prev)
-        return self._with_fcl(idx, out, status)
-
-    def _with_fcl(self, idx, out, status):
-        """Completes a closed-form narrow phase (in ``idx`` order) with python-fcl for the pairs it left
-        (status ``S_FCL``); those go last."""
-        fallback = status == S_FALLBACK
-        fc = status == S_FCL
-        if not np.count_nonzero(fc):
-            return idx, out, fallback
-        ok = ~fc
-        fcl_ids = idx[fc]
-        fcl_out, fcl_fallback = self._narrow_fcl(fcl_ids)
-        return (np.concatenate((idx[ok], fcl_ids)), np.concatenate((out[ok], fcl_out)),
-                np.concatenate((fallback[ok], fcl_fallback)))
+        return idx, out, status == S_FALLBACK
 
     def _evaluate(self, kin: Kinematics) -> _Evaluation:
         # Keyed on the state itself: an update at the same (q, v) (an env measuring the robot for its
@@ -524,30 +482,21 @@ class CollisionDistance(InequalityTerm):
         ev = self._evaluate_state(kin)
         self._cache_key, self._cache = key, ev
         self.active_pairs = ev.idx
+        self.n_closest = ev.n_closest
         return ev
 
     def _evaluate_state(self, kin: Kinematics) -> _Evaluation:
-        """Steps 1–4 of the module docstring at ``kin``'s state: one compiled call, plus python-fcl (in Python,
-        then the rows' kernel) when a candidate pair needs it."""
+        """Steps 1–4 of the module docstring at ``kin``'s state: one compiled call."""
         self._sync_obstacles()
         self._update_robot(kin)
-        self._stamp += 1
-        data, v = self._data, kin.v
-        n_fcl, cand, ids, C, R = _kernels.evaluate(
+        data = self._data
+        cand, ids, n_closest, C, R = _kernels.evaluate(
             self._H, self._core_local, self._Rt_local, self._robot_slot, self._CU, self._Rt, self._I, self._K,
-            self._broad_sq, self._prev, data.J, data.dJ, v, self._masks, self._obs,
-            self.influence_distance, self.safety_distance, self.kp, self.kd, self.second_order,
+            self._broad_sq, self._prev, data.J, data.dJ, kin.v, self._masks, self._obs,
+            self.influence_distance, self.safety_distance, self.kp, self.kd, self.second_order, self.witness_gap,
             self._dsq, self._narrow_out, self._status)
-        if n_fcl:
-            m = cand.size
-            cand, out, _ = self._with_fcl(cand, self._narrow_out[:m].copy(), self._status[:m])
-            keep = out[:, O_D] < self.influence_distance
-            ids = cand[keep]
-            C, R = _kernels.rows(ids, out[keep], self._I, self._K, self._CU, data.J, data.dJ, v, self._masks,
-                                 self._obs, self.safety_distance, self.kp, self.kd, self.second_order)
-            _kernels.remember_normals(self._prev, cand, out[:, O_N:O_N + 3])  # contact memory for the next step
         d, lower, ddot, upper = R
-        return _Evaluation(ids, d, ddot, C, lower, upper, cand)
+        return _Evaluation(ids, d, ddot, C, lower, upper, cand, n_closest)
 
     # ------------------------------------------------------------- interface
     def compute(self, kin: Kinematics) -> LinearInequality:

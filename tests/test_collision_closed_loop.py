@@ -1,0 +1,149 @@
+"""Closed-loop safety of the collision rows against every obstacle shape, static and moving.
+
+Random scenes on the Panda and the UR5: a sphere, capsule or box obstacle on or near the straight
+path of the hand to a reach target, static or moving (up to 0.5 m/s, boxes and capsules also
+rotating), the strict stack ``[avoid (obstacle and self pairs)] > [reach] > [posture]`` with hard
+joint bounds, 100 Hz on the kinematic double integrator. Whenever the avoidance level reports zero
+slack at every step (avoidance feasible), the distance never goes below ``d_s − 5 mm``; scenes in
+which it does not hold the level reports the slack it needed.
+
+:func:`run_scenes` is also the bigger run (``python -c "from tests.test_collision_closed_loop import
+main; main()"``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+import taskstack as ts
+from taskstack.collision import CollisionDistance, Obstacle
+
+DT = 0.01
+D_S = 0.05
+#: Robot → (hand frame, start configuration (rad), workspace box for the targets (m)).
+SETUPS = {
+    "panda": ("panda_hand", np.array([0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8]),
+              (np.array([0.2, -0.5, 0.15]), np.array([0.75, 0.5, 0.8]))),
+    "ur5": ("tool0", np.array([0.0, -1.2, 1.4, -1.5, -1.5, 0.3]),
+            (np.array([-0.7, -0.7, 0.05]), np.array([0.7, 0.7, 0.8]))),
+}
+KINDS = ("sphere", "capsule", "box")
+
+
+def random_obstacle(rng, kind, centre) -> Obstacle:
+    rot = pin.exp3(rng.normal(size=3))
+    if kind == "sphere":
+        return Obstacle.sphere(rng.uniform(0.03, 0.07), centre)
+    if kind == "capsule":
+        return Obstacle.capsule(rng.uniform(0.02, 0.05), rng.uniform(0.1, 0.3), (centre, rot))
+    return Obstacle.box(rng.uniform(0.04, 0.2, 3), (centre, rot))
+
+
+def make_scene(robot, rng, kind, moving):
+    """A reach target and an obstacle near the straight path; None if the scene is not feasible at the start."""
+    hand_frame, q0, (lo, hi) = SETUPS[robot.name]
+    kin = robot.update(q0)
+    hand0 = kin.frame(robot.frame_id(hand_frame)).position.copy()
+    direction = rng.normal(size=3)
+    direction /= np.linalg.norm(direction)
+    target = hand0 + direction * rng.uniform(0.3, 0.5)
+    if np.any(target < lo) or np.any(target > hi):
+        return None
+    path = target - hand0
+    side = np.cross(path, rng.normal(size=3))
+    side /= np.linalg.norm(side)
+    obstacle = random_obstacle(rng, kind, hand0 + rng.uniform(0.4, 0.65) * path + side * rng.uniform(0.0, 0.06))
+    if moving:
+        lin = rng.normal(size=3)
+        lin *= rng.uniform(0.05, 0.5) / np.linalg.norm(lin)
+        ang = rng.normal(size=3) * rng.uniform(0.0, 1.0) if kind != "sphere" else None
+        obstacle.set_velocity(lin, ang)
+    avoid = CollisionDistance(robot, [obstacle], self_collision=clear_self_pairs(robot), safety_distance=D_S,
+                              name="avoid")
+    # Feasible at the start: every pair clear of d_s, and the target itself away from the obstacle.
+    if avoid.distance(kinematics(robot, q0)) < D_S + 0.01:
+        return None
+    if np.linalg.norm(target - obstacle.position) < obstacle.shape.bounding_radius + D_S + 0.1:
+        return None
+    reach = ts.PositionTask(robot, hand_frame, target, kp=10.0)
+    stack = ts.TaskStack(robot, [[avoid], [reach], [ts.PostureTask(robot, q0, kp=1.0)]],
+                         hard=[ts.JointBounds(robot, DT)])
+    return stack, avoid, obstacle, q0
+
+
+_CLEAR: dict[str, list] = {}
+
+
+def clear_self_pairs(robot) -> list[tuple[str, str]]:
+    """The robot's self-collision pairs that start at least d_s + 1 cm apart (the others start infeasible)."""
+    if robot.name not in _CLEAR:
+        term = CollisionDistance(robot, [], self_collision=True, safety_distance=D_S)
+        d = term.distances(kinematics(robot, SETUPS[robot.name][1]))
+        close = {term.pair_names[p] for p in np.flatnonzero(d < D_S + 0.01)}
+        _CLEAR[robot.name] = [pair for pair in term.self_pairs if pair not in close]
+    return _CLEAR[robot.name]
+
+
+def kinematics(robot, q, v=None):
+    kin = ts.Kinematics(robot.model)
+    kin.update(q, np.zeros(robot.nv) if v is None else v)
+    return kin
+
+
+def run_scene(robot, stack, avoid, obstacle, q0, steps):
+    """Closest approach minus d_s (m) over the run, and whether the avoidance level had zero slack throughout."""
+    q, v = q0.copy(), np.zeros(robot.nv)
+    margin, feasible = np.inf, True
+    for _ in range(steps):
+        out = stack.step(q, v)
+        level = out.levels[0]
+        feasible &= level.status == ts.SolveStatus.OPTIMAL and level.slack == 0.0
+        margin = min(margin, avoid.distance(robot.kinematics) - D_S)
+        q, v = ts.integrate(robot.model, q, v, out.qdd, DT)
+        if obstacle.is_moving:
+            obstacle.step(DT)
+    return min(margin, avoid.distance(robot.update(q)) - D_S), feasible
+
+
+def run_scenes(robot, n_scenes, seed, steps=150):
+    """``n_scenes`` random scenes (kinds and static/moving in turn): list of (kind, moving, margin m, feasible)."""
+    rng = np.random.default_rng(seed)
+    results = []
+    while len(results) < n_scenes:
+        kind, moving = KINDS[len(results) % 3], (len(results) // 3) % 2 == 1
+        scene = make_scene(robot, rng, kind, moving)
+        if scene is None:
+            continue
+        results.append((kind, moving, *run_scene(robot, *scene, steps)))
+    return results
+
+
+def test_distance_holds_in_feasible_scenes(robot):
+    """12 random scenes per robot (sphere, capsule, box; static and moving): in every scene where the avoidance
+    level had zero slack throughout, the closest approach is at least d_s − 5 mm."""
+    results = run_scenes(robot, 12, seed=7 if robot.name == "panda" else 8)
+    feasible = [r for r in results if r[3]]
+    assert len(feasible) >= 8  # the scenes mostly are feasible: the check is not vacuous
+    for kind, moving, margin, _ in feasible:
+        assert margin >= -0.005, (robot.name, kind, moving, margin)
+
+
+def main(n_scenes: int = 150, seed: int = 2025) -> None:
+    """The bigger run: per robot and kind (static / moving), scenes, feasible scenes and the worst margin (mm)."""
+    for name in SETUPS:
+        robot = ts.load_robot(name)
+        results = run_scenes(robot, n_scenes, seed)
+        for kind in KINDS:
+            for moving in (False, True):
+                sel = [r for r in results if r[0] == kind and r[1] == moving]
+                ok = [r[2] for r in sel if r[3]]
+                bad = sum(m < -0.005 for m in ok)
+                worst = 1e3 * min(ok) if ok else float("nan")
+                worst_all = 1e3 * min(r[2] for r in sel) if sel else float("nan")
+                print(f"{name:6s} {kind:8s} {'moving' if moving else 'static':7s} scenes {len(sel):4d} feasible "
+                      f"{len(ok):4d} below d_s-5mm {bad:3d} worst feasible {worst:7.2f} mm (all {worst_all:7.2f} mm)")
+
+
+if __name__ == "__main__":
+    main()
