@@ -3,9 +3,10 @@
 This file is the specification of ``taskstack.collision``:
 
 * **Geometry.** Distances between spheres and capsules from python-fcl and
-  from the term's closed form equal independent analytic values (computed
-  here, not by the library); the capsule–box closed form equals a dense
-  search, and the term's compiled narrow phase equals these functions.
+  from the term's compiled closed form equal independent analytic values
+  (computed here, not by the library); the capsule–box closed form equals a
+  dense search, penetration depths equal fcl's, and the term's narrow phase
+  equals an independent bounded-least-squares distance.
   Fitted link capsules enclose the URDF collision meshes.
 * **Pairs.** Self-collision pairs leave out rigidly attached and adjacent
   links, pairs touching at the neutral configuration, and the SRDF's disabled
@@ -34,15 +35,15 @@ from taskstack.collision import (
     CollisionDistance,
     Obstacle,
     Shape,
-    core_distance,
     fcl_distance,
     fit_capsule,
     link_distance,
     robot_collision_model,
-    segment_box_closest_points,
     select_self_collision_pairs,
+    shape_distance,
     srdf_disabled_pairs,
 )
+from test_collision_second_order import reference_distance
 
 #: A comfortable Panda start (rad): the hand in front of the robot, no self pair within 0.16 m.
 Q0 = np.array([0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8])
@@ -125,8 +126,9 @@ def random_shape_pose(rng, kind):
 @pytest.mark.parametrize("kinds", [("sphere", "sphere"), ("sphere", "capsule"), ("capsule", "sphere"),
                                    ("capsule", "capsule")])
 def test_distances_equal_analytic_values(kinds):
-    """fcl and the closed form give the analytic sphere–sphere, sphere–capsule and capsule–capsule distance
-    (random poses, separated shapes), with witness points on the surfaces and w_a − w_b = d n."""
+    """fcl and the compiled closed form (shape_distance, the collision term's narrow phase) give the analytic
+    sphere–sphere, sphere–capsule and capsule–capsule distance (random poses, separated shapes), with witness
+    points on the surfaces and w_a − w_b = d n."""
     rng = np.random.default_rng(7)
     checked = 0
     while checked < 150:
@@ -145,7 +147,7 @@ def test_distances_equal_analytic_values(kinds):
         if expected < 1e-3:
             continue
         checked += 1
-        for prox in (fcl_distance(sa, pa, sb, pb), core_distance(sa, pa, sb, pb)):
+        for prox in (fcl_distance(sa, pa, sb, pb), shape_distance(sa, pa, sb, pb)):
             assert prox.distance == pytest.approx(expected, abs=1e-9)
             assert np.allclose(prox.witness_a - prox.witness_b, prox.distance * prox.normal, atol=1e-9)
             assert np.linalg.norm(prox.normal) == pytest.approx(1.0)
@@ -153,45 +155,78 @@ def test_distances_equal_analytic_values(kinds):
             assert point_segment_distance(prox.witness_b, *B) == pytest.approx(sb.radius, abs=1e-9)
 
 
+def axis_pose(axis, centre) -> pin.SE3:
+    """A pose whose z axis is ``axis`` (unit), at ``centre``."""
+    x = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+    x /= np.linalg.norm(x)
+    return pin.SE3(np.column_stack([x, np.cross(axis, x), axis]), centre)
+
+
 def test_capsule_box_closed_form_equals_dense_search():
-    """The exact segment–box closest points equal a dense search over the segment (to its resolution),
-    and fcl (GJK on capsule–box) agrees within its ~1e-3 m tolerance."""
+    """The compiled sphere/capsule–box distance (exact segment–box closest points) equals a dense search over the
+    segment (to its resolution), the box witness lies on the box, w_a − w_b = d n, and fcl (GJK on capsule–box)
+    agrees within its ~1e-3 m tolerance."""
     rng = np.random.default_rng(3)
-    K = 300
-    c = rng.uniform(-0.4, 0.4, (K, 3))
-    u = rng.normal(size=(K, 3)) * rng.uniform(0.0, 0.2, (K, 1))
-    u[:30] = 0.0  # points (spheres)
-    u[30:60] = [0.1, 0.0, 0.0]  # axis-aligned segments (faces parallel)
-    rot = np.array([random_rotation(rng) for _ in range(K)])
-    rot[30:80] = np.eye(3)
-    centre = rng.uniform(-0.1, 0.1, (K, 3))
-    half = rng.uniform(0.02, 0.2, (K, 3))
-    p, q = segment_box_closest_points(c, u, centre, rot.transpose(0, 2, 1).copy(), half)
-    got = np.linalg.norm(p - q, axis=1)
+    rho = 0.01
     s = np.linspace(-1.0, 1.0, 4001)
-    for k in range(K):
-        pts = (c[k] + s[:, None] * u[k] - centre[k]).dot(rot[k])
-        excess = pts - np.clip(pts, -half[k], half[k])
-        dense = np.sqrt((excess ** 2).sum(axis=1)).min()
-        assert dense - 2e-4 * np.linalg.norm(u[k]) - 1e-12 <= got[k] <= dense + 1e-12
-        local_q = (q[k] - centre[k]).dot(rot[k])
-        assert np.all(np.abs(local_q) <= half[k] + 1e-12)  # q lies on the box
-    for k in range(60, 120):
-        if got[k] < 0.01 or np.linalg.norm(u[k]) < 1e-3:
+    checked = 0
+    for k in range(300):
+        c = rng.uniform(-0.4, 0.4, 3)
+        u = rng.normal(size=3) * rng.uniform(0.0, 0.2)
+        if k < 30:
+            u[:] = 0.0  # points (spheres)
+        elif k < 60:
+            u = np.array([0.1, 0.0, 0.0])  # axis-aligned segments (faces parallel)
+        rot = np.eye(3) if 30 <= k < 80 else random_rotation(rng)
+        box = Shape.box(rng.uniform(0.04, 0.4, 3))
+        box_pose = pin.SE3(rot, rng.uniform(-0.1, 0.1, 3))
+        half = 0.5 * np.asarray(box.size)
+        length = np.linalg.norm(u)
+        cap = Shape.sphere(rho) if length == 0 else Shape.capsule(rho, 2 * length)
+        cap_pose = pin.SE3(np.eye(3), c) if length == 0 else axis_pose(u / length, c)
+        prox = shape_distance(cap, cap_pose, box, box_pose)
+        pts = (c + s[:, None] * u - box_pose.translation).dot(rot)
+        dense = np.sqrt(((pts - np.clip(pts, -half, half)) ** 2).sum(axis=1)).min()
+        if dense < 1e-6:
+            continue  # the segment meets the box: penetration (tested against fcl below)
+        got = prox.distance + rho
+        assert dense - 2e-4 * length - 1e-12 <= got <= dense + 1e-12
+        assert np.all(np.abs((prox.witness_b - box_pose.translation).dot(rot)) <= half + 1e-12)  # on the box
+        assert np.allclose(prox.witness_a - prox.witness_b, prox.distance * prox.normal, atol=1e-12)
+        if 60 <= k < 120 and got > 0.01 and length > 1e-3:
+            assert fcl_distance(cap, cap_pose, box, box_pose).distance == pytest.approx(prox.distance, abs=3e-3)
+        checked += 1
+    assert checked > 200
+
+
+def test_penetration_depth_equals_fcl():
+    """In penetration the compiled depth of sphere/capsule–box and box–box pairs (separating axis theorem) equals
+    python-fcl's signed distance (EPA, ~1e-4 m for capsules; fcl's own box–box), with w_a − w_b = d n."""
+    rng = np.random.default_rng(21)
+    checked = {"sphere": 0, "capsule": 0, "box": 0}
+    for trial in range(300):
+        kind = ("sphere", "capsule", "box")[trial % 3]
+        sa = {"sphere": Shape.sphere(rng.uniform(0.01, 0.05)),
+              "capsule": Shape.capsule(rng.uniform(0.01, 0.05), rng.uniform(0.05, 0.3)),
+              "box": Shape.box(rng.uniform(0.03, 0.2, 3))}[kind]
+        sb = Shape.box(rng.uniform(0.05, 0.3, 3))
+        pa = pin.SE3(random_rotation(rng), rng.uniform(-0.15, 0.15, 3))
+        pb = pin.SE3(random_rotation(rng), rng.uniform(-0.05, 0.05, 3))
+        prox = shape_distance(sa, pa, sb, pb)
+        if prox.distance > -1e-3:
             continue
-        axis = u[k] / np.linalg.norm(u[k])
-        x = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
-        x /= np.linalg.norm(x)
-        cap = Shape.capsule(0.01, 2 * np.linalg.norm(u[k]))
-        prox = fcl_distance(cap, pin.SE3(np.column_stack([x, np.cross(axis, x), axis]), c[k]),
-                            Shape.box(2 * half[k]), pin.SE3(rot[k], centre[k]))
-        assert prox.distance == pytest.approx(got[k] - 0.01, abs=3e-3)
+        ref = fcl_distance(sa, pa, sb, pb)
+        assert prox.distance == pytest.approx(ref.distance, abs=1e-12 if kind == "box" else 2e-4)
+        assert np.allclose(prox.witness_a - prox.witness_b, prox.distance * prox.normal, atol=1e-12)
+        assert np.linalg.norm(prox.normal) == pytest.approx(1.0)
+        checked[kind] += 1
+    assert min(checked.values()) >= 30, checked
 
 
-def test_term_narrow_phase_equals_the_geometry_functions(panda):
-    """The term's compiled narrow phase (taskstack.collision._kernels) gives what the numpy functions of
-    taskstack.collision.geometry give for every sphere/capsule and sphere/capsule–box pair of random scenes,
-    also in penetration: the same distance (1e-12 m), witness points and normal."""
+def test_term_narrow_phase_equals_independent_distances(panda):
+    """The term's compiled narrow phase gives, for every pair of random scenes (sphere/capsule/box obstacles,
+    self pairs), the distance of an independent closed form (bounded least squares over the cores; 1e-9 m)
+    for separated pairs and python-fcl's depth in penetration, and w_a − w_b = d n."""
     rng = np.random.default_rng(12)
     cm = robot_collision_model(panda)
     checked = penetrating = boxes = 0
@@ -208,15 +243,13 @@ def test_term_narrow_phase_equals_the_geometry_functions(panda):
             poses[link] = (shape, pin.SE3(fs.rotation, fs.position) * shape.placement)
         for rep in term.pair_reports(kin, all_pairs=True):
             (sa, pa), (sb, pb) = poses[rep.body_a], poses[rep.body_b]
-            expected = core_distance(sa, pa, sb, pb)
-            if rep.fallback or expected.fallback:
-                continue
-            assert rep.distance == pytest.approx(expected.distance, abs=1e-12)
-            for got, want in ((rep.witness_a, expected.witness_a), (rep.witness_b, expected.witness_b),
-                              (rep.normal, expected.normal)):
-                assert np.allclose(got, want, atol=1e-9), (rep.body_a, rep.body_b)
+            assert np.allclose(rep.witness_a - rep.witness_b, rep.distance * rep.normal, atol=1e-12)
+            if rep.distance > 1e-6:
+                assert rep.distance == pytest.approx(reference_distance(sa, pa, sb, pb)[0], abs=1e-9)
+            elif not rep.fallback:
+                assert rep.distance == pytest.approx(fcl_distance(sa, pa, sb, pb).distance, abs=2e-4)
+                penetrating += 1
             checked += 1
-            penetrating += rep.distance < 0
             boxes += "box" in (sa.kind, sb.kind)
     assert checked > 1000 and penetrating >= 30 and boxes >= 100
 

@@ -13,15 +13,7 @@ Quick start::
 """
 
 from .distance import CollisionDistance, PairReport
-from .geometry import (
-    Proximity,
-    core_distance,
-    fcl_distance,
-    has_closed_form,
-    segment_box_closest_points,
-    segment_closest_points,
-    shape_distance,
-)
+from .geometry import Proximity, fcl_distance, shape_distance
 from .obstacles import Obstacle
 from .pairs import PairSelection, link_distance, select_self_collision_pairs, srdf_configurations, srdf_disabled_pairs
 from .shapes import RobotCollisionModel, Shape, fit_capsule, fit_urdf_shapes, robot_collision_model
@@ -34,15 +26,11 @@ __all__ = [
     "Proximity",
     "RobotCollisionModel",
     "Shape",
-    "core_distance",
     "fcl_distance",
     "fit_capsule",
     "fit_urdf_shapes",
-    "has_closed_form",
     "link_distance",
     "robot_collision_model",
-    "segment_box_closest_points",
-    "segment_closest_points",
     "select_self_collision_pairs",
     "shape_distance",
     "srdf_configurations",

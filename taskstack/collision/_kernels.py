@@ -10,25 +10,24 @@ calls; here a step is one call of :func:`evaluate`:
 * the world cores (centre, half axis) and world → shape rotations of the
   robot bodies from the joint placements;
 * the broad phase (bounding spheres of the cores) over every pair;
-* the closed-form narrow phase of the candidates: segment–segment for
-  sphere/capsule pairs, segment–box for sphere/capsule–box pairs, with the
-  contact fallback of the normal (:func:`contact_normal`);
-* for the pairs inside the influence distance, the rows ``nᵀ(J_{w_a} − J_{w_b})``,
-  ḋ, the drift ``nᵀ(a_a − a_b − a_obst)``, the second-order correction and
-  the lower bounds (formulas in :mod:`taskstack.collision.distance`).
+* the closed-form narrow phase of the candidates, exact, with the closest
+  features: segment–segment for core–core pairs (spheres, capsules, cylinders
+  as their enclosing capsules), segment–box for core–box pairs, 24 edge–box
+  queries for box–box pairs, the separating axis theorem for penetration into a
+  box, and the contact fallback of the normal (:func:`contact_normal`);
+* the other witnesses of the pairs in range (:func:`_witnesses`);
+* the rows ``nᵀ(J_{w_a} − J_{w_b})``, ḋ, the drift ``nᵀ(a_a − a_b − a_obst)``, the
+  exact second-order term (:func:`second_order`) and the lower bounds
+  (formulas in :mod:`taskstack.collision.distance`).
 
-Pairs that need python-fcl (box–box, cylinders, a core inside a box) are only
-marked: :func:`evaluate` then stops after the narrow phase, the term queries
-fcl in Python and finishes with :func:`rows`.
+Tables (built once by :func:`taskstack.collision.tables.pair_tables`; the column
+indices are the ``I_*`` and ``K_*`` constants below):
 
-Tables (built once by the term; the column indices are the ``I_*`` and ``K_*``
-constants below):
-
-* ``I`` (P, 9) int: per pair the bodies a and b, the segment and box sides of
-  the box closed form, the joint slots of a and b (0: the world), the narrow
-  phase method (``M_SEGMENTS``, ``M_BOX``, ``M_FCL``), the obstacle index of
-  body b (−1 for self pairs) and 1 for sphere/capsule pairs (second order exact);
-* ``K`` (P, 14) float: per pair constants (|u|², radii, box half extents, m);
+* ``I`` (P, ``N_I``) int: per pair the bodies a and b, the segment and box sides
+  of the core–box method, the joint slots of a and b (0: the world), the narrow
+  phase method (``M_SEGMENTS``, ``M_BOX``, ``M_BOXES``) and the obstacle index of
+  body b (−1 for self pairs);
+* ``K`` (P, ``N_K``) float: per pair constants (|u|², radii, box half extents, m);
 * ``CU`` (nb, 2, 3): every body's world core, centre and half axis (m);
   ``Rt`` (nb, 3, 3): world → shape rotations; the obstacles' entries are
   written by the term, the robot bodies' by :func:`evaluate`;
@@ -38,7 +37,9 @@ constants below):
   (rad/s), ``ö`` (m/s²), ``ω̇`` (rad/s²), all in the world frame;
 * ``prev`` (P, 4): the contact memory, per pair its unit normal of the last
   evaluation that had candidates and 1 if the pair was one of them
-  (:func:`remember_normals`).
+  (:func:`remember_normals`);
+* narrow-phase results (m, ``N_OUT``), one row per pair or witness: ``d``, ``n``,
+  ``w_a``, ``w_b`` and the closest features (columns ``O_*``).
 
 On the Panda scene above :func:`evaluate` takes about 5 µs: about 1.5 µs for
 the candidates' narrow phase and rows, most of the rest for numba's argument
@@ -62,8 +63,8 @@ from numba import njit
 # Columns of the per-pair index table I.
 I_A, I_B, I_SEG, I_BOX, I_SLOT_A, I_SLOT_B, I_METHOD, I_OBST = range(8)
 N_I = 8
-# Narrow-phase methods (column I_METHOD): sphere/capsule pairs, sphere/capsule–box, box–box, python-fcl.
-M_SEGMENTS, M_BOX, M_BOXES, M_FCL = 0, 1, 2, 3
+# Narrow-phase methods (column I_METHOD): core–core pairs, core–box, box–box.
+M_SEGMENTS, M_BOX, M_BOXES = 0, 1, 2
 # Columns of the per-pair constant table K: |u_b|², |u_a|²|u_b|², 1/|u_b|², 1/|u_a|², ρ_a + ρ_b, ρ_a, ρ_b,
 # the segment side's radius and the box side's radius (box closed form), the box side's half extents
 # (body b's for box–box pairs), each side's swept-sphere radius (0 for boxes and cylinders: w ± r n is its
@@ -74,7 +75,7 @@ K_DRIFT_A, K_DRIFT_B = 12, 13
 K_BOX_HA = 14  # three columns
 N_K = 17
 # Narrow-phase status of a pair.
-S_OK, S_FALLBACK, S_FCL = 0, 1, 2
+S_OK, S_FALLBACK = 0, 1
 # Columns of a narrow-phase result (one row per pair): d, n, w_a, w_b, then the closest features
 # (the free parameters of the envelope formula, see :func:`second_order`): per side the number of
 # free directions (−1: no second-order term), up to two free directions per side (world, material
@@ -148,8 +149,8 @@ def core_direction(ca, ua, cb, ub):
     """Unit direction (tuple) from core b to core a (world): between the closest points of the segments
     ``ca + σ ua`` and ``cb + τ ub`` (σ, τ ∈ [−1, 1]; 3-tuples, m), else between the centres, else +z.
 
-    The closest points follow Ericson (*Real-Time Collision Detection*, 5.1.9), as
-    :func:`taskstack.collision.geometry.segment_closest_points`.
+    The closest points follow Ericson (*Real-Time Collision Detection*, 5.1.9), as in
+    :func:`_segments_pair`.
     """
     r = _sub(ca, cb)
     a = _dot(ua, ua)
@@ -543,18 +544,15 @@ def _narrow_pair(p, I, K, CU, Rt, prev, out, r, work):
     """Closed-form narrow phase of pair ``p``: writes ``(d, n, w_a, w_b)`` and the closest features to
     ``out[r]`` (``N_OUT`` columns) and returns the pair's status (``work``: scratch, ≥ 18).
 
-    Exact for sphere/capsule pairs (also in penetration until the cores meet: then ``S_FALLBACK``),
-    sphere/capsule–box and box–box pairs (penetration depth by the separating axis theorem).
-    Pairs with a cylinder return ``S_FCL`` untouched (python-fcl).
+    Exact for core–core pairs (also in penetration until the cores meet: then ``S_FALLBACK``),
+    core–box and box–box pairs (penetration depth by the separating axis theorem).
     """
     method = I[p, I_METHOD]
     if method == M_SEGMENTS:
         return _segments_pair(p, I, K, CU, prev, out, r)
     if method == M_BOX:
         return _segment_box_pair(p, I, K, CU, Rt, out, r, work)
-    if method == M_BOXES:
-        return _box_box_pair(p, I, K, CU, Rt, out, r, work)
-    return S_FCL
+    return _box_box_pair(p, I, K, CU, Rt, out, r, work)
 
 
 @njit(cache=True, nogil=True)
@@ -562,8 +560,7 @@ def narrow_phase(idx, I, K, CU, Rt, prev):
     """Closed-form narrow phase of the pairs ``idx``: ``(out, status)`` in ``idx`` order.
 
     ``out`` (m, ``N_OUT``): ``d`` (m), unit normal ``n`` from b to a, witness points ``w_a``, ``w_b``
-    (world, m) and the closest features (columns ``O_*``); rows with status ``S_FCL`` are left
-    for python-fcl (their values are meaningless).
+    (world, m) and the closest features (columns ``O_*``).
     """
     m = idx.shape[0]
     out = np.zeros((m, N_OUT))
@@ -785,7 +782,7 @@ def second_order(delta, n, dd, out, m, om_a, om_b, work):
     ``H' = δ H`` (a Cholesky solve of ≤ 4 × 4, regularized by 1e-9 of its diagonal: a singular
     ``H`` — parallel free features, where d has a kink — gives a large negative value, on the
     safe side). No free parameters left (a vertex or a sphere against a vertex or a sphere):
-    ``c = |Δ̇⊥|²/δ``. ``out[m, O_NFREE] < 0``: no second-order term (cores meeting, fcl pairs).
+    ``c = |Δ̇⊥|²/δ``. ``out[m, O_NFREE] < 0``: no second-order term (sphere/capsule cores meeting).
     ``om_a``, ``om_b``: the bodies' angular velocities (rad/s); ``work``: scratch (≥ 40).
     """
     na = int(out[m, O_NFREE])

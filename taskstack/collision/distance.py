@@ -128,12 +128,11 @@ from ..exceptions import InvalidParameterError, UnknownFrameError
 from ..inequalities import InequalityTerm
 from ..kinematics import Kinematics
 from . import _kernels
-from ._kernels import (K_AE, K_BOX_H, K_BOX_HA, K_BOX_R, K_DRIFT_A, K_DRIFT_B, K_E, K_INV_A, K_INV_E,
-                       K_RHO_A, K_RHO_B, K_RHO_SUM, K_SEG_RHO, M_BOX, M_BOXES, M_SEGMENTS, N_I, N_K, N_OUT,
-                       O_D, O_N, O_NFREE, O_WA, O_WB, S_FALLBACK)
+from ._kernels import N_OUT, O_D, O_N, O_NFREE, O_WA, O_WB, S_FALLBACK
 from .obstacles import Obstacle
 from .pairs import PairSelection, select_self_collision_pairs
 from .shapes import RobotCollisionModel, Shape, robot_collision_model
+from .tables import pair_tables
 
 
 class PairReport(NamedTuple):
@@ -174,8 +173,25 @@ class _Body(NamedTuple):
     placement: pin.SE3  # shape pose in the joint frame (robot) or in the obstacle frame
 
 
+class _Pairs(NamedTuple):
+    """Every pair of the term: robot–obstacle pairs (link × obstacle × shape) first, then self pairs."""
+
+    a: np.ndarray  # body a (a robot body) of each pair
+    b: np.ndarray  # body b (an obstacle or a robot body)
+    kinds: list[str]  # "obstacle" or "self"
+    obstacle: np.ndarray  # obstacle index of body b, −1 for self pairs
+
+
+class _Slots(NamedTuple):
+    """Joint slots of the kernels: 0 is the world (universe and obstacles), k the k-th moving joint."""
+
+    joints: list[int]  # the moving joint of slot k + 1
+    of_body: np.ndarray  # slot of every body
+    masks: np.ndarray  # (slots, nv): 1 where a column of ᴬJ moves the slot's joint
+
+
 class _Evaluation(NamedTuple):
-    idx: np.ndarray  # pair indices of the rows (d < d_influence)
+    idx: np.ndarray  # pair of every row (d < d_influence)
     d: np.ndarray
     ddot: np.ndarray
     C: np.ndarray
@@ -185,8 +201,127 @@ class _Evaluation(NamedTuple):
     n_closest: int  # the first n_closest rows are the pairs' closest points, the rest other witnesses
 
 
+def _collision_model(robot, collision_model) -> RobotCollisionModel:
+    cm = robot_collision_model(robot) if collision_model is None else collision_model
+    if not isinstance(cm, RobotCollisionModel):
+        raise InvalidParameterError(f"collision_model must be a RobotCollisionModel, got {collision_model!r}")
+    return cm
+
+
+def _check_link(robot, cm: RobotCollisionModel, link) -> str:
+    if not isinstance(link, str) or link not in cm.links:
+        raise UnknownFrameError(link, cm.links, hint=f"collision links of robot {robot.name!r}")
+    return link
+
+
+def _parent_joint(robot, link: str) -> int:
+    return int(robot.model.frames[robot.frame_id(link)].parentJoint)
+
+
+def _robot_bodies(robot, cm: RobotCollisionModel) -> tuple[list[_Body], dict[str, list[int]]]:
+    """Every shape of every collision link, placed in its parent joint's frame, and each link's bodies."""
+    bodies: list[_Body] = []
+    of_link: dict[str, list[int]] = {}
+    for link, shapes in cm.links.items():
+        frame = robot.model.frames[robot.frame_id(link)]
+        for shape in shapes:
+            of_link.setdefault(link, []).append(len(bodies))
+            bodies.append(_Body(link, shape, int(frame.parentJoint), frame.placement * shape.placement))
+    return bodies, of_link
+
+
+def _obstacle_links(robot, cm: RobotCollisionModel, links) -> list[str]:
+    """The links checked against the obstacles: by default every collision link that a joint moves."""
+    if links is None:
+        return [l for l in cm.links if _parent_joint(robot, l) != 0]
+    chosen = [_check_link(robot, cm, l) for l in links]
+    fixed = [l for l in chosen if _parent_joint(robot, l) == 0]
+    if fixed:
+        raise InvalidParameterError(
+            f"links {fixed} are fixed to the world: no joint moves them, so their rows against obstacles "
+            "would be zero (leave them out of `links`)")
+    return chosen
+
+
+def _obstacle_bodies(obstacles: list[Obstacle]) -> list[_Body]:
+    seen = set()
+    for o in obstacles:
+        if not isinstance(o, Obstacle):
+            raise InvalidParameterError(f"obstacles must be Obstacle instances, got {o!r}")
+        if id(o) in seen:
+            raise InvalidParameterError(f"obstacle {o.name!r} is listed twice")
+        seen.add(id(o))
+    return [_Body(o.name, o.shape, -1, o.shape.placement) for o in obstacles]
+
+
+def _self_pairs(robot, cm: RobotCollisionModel, self_collision) -> list[tuple[str, str]]:
+    """The self-collision link pairs: none, the selection of :func:`select_self_collision_pairs`, or the given ones."""
+    if self_collision is True:
+        return list(select_self_collision_pairs(robot, cm).pairs)
+    if self_collision is False or self_collision is None:
+        return []
+    items = self_collision.pairs if isinstance(self_collision, PairSelection) else self_collision
+    pairs = []
+    for item in items:
+        if not (isinstance(item, (tuple, list)) and len(item) == 2):
+            raise InvalidParameterError(f"self-collision pairs must be (link_a, link_b), got {item!r}")
+        a, b = _check_link(robot, cm, item[0]), _check_link(robot, cm, item[1])
+        if a == b:
+            raise InvalidParameterError(f"a self-collision pair needs two different links, got {item!r}")
+        if _parent_joint(robot, a) == _parent_joint(robot, b):
+            raise InvalidParameterError(
+                f"links {a!r} and {b!r} are moved by the same joint: their distance cannot change")
+        pairs.append((a, b))
+    return pairs
+
+
+def _pair_list(obstacle_links, n_obstacles: int, self_pairs, of_link: dict[str, list[int]], n_robot: int) -> _Pairs:
+    pa, pb, kinds, obstacle = [], [], [], []
+    for link in obstacle_links:
+        for k in range(n_obstacles):
+            for i in of_link[link]:
+                pa.append(i)
+                pb.append(n_robot + k)
+                kinds.append("obstacle")
+                obstacle.append(k)
+    for a, b in self_pairs:
+        for i in of_link[a]:
+            for j in of_link[b]:
+                pa.append(i)
+                pb.append(j)
+                kinds.append("self")
+                obstacle.append(-1)
+    return _Pairs(np.array(pa, dtype=np.intp), np.array(pb, dtype=np.intp), kinds, np.array(obstacle, dtype=np.intp))
+
+
+def _joint_slots(model, bodies: list[_Body]) -> _Slots:
+    joints = sorted({b.joint for b in bodies if b.joint >= 0} - {0})
+    slot_of = {0: 0, -1: 0}
+    for k, j in enumerate(joints):
+        slot_of[j] = k + 1
+    # Support masks: column i of ᴬJ moves joint j iff the joint of column i supports j.
+    masks = np.zeros((len(joints) + 1, model.nv))
+    for k, j in enumerate(joints):
+        for s in model.supports[j]:
+            if s != 0:
+                jm = model.joints[s]
+                masks[k + 1, jm.idx_v: jm.idx_v + jm.nv] = 1.0
+    return _Slots(joints, np.array([slot_of[b.joint] for b in bodies], dtype=np.intp), masks)
+
+
+def _local_cores(bodies: list[_Body]) -> tuple[np.ndarray, np.ndarray]:
+    """Robot bodies' cores in their joint frames, homogeneous ((n, 4, 2): columns (centre, 1) and (half axis, 0)),
+    and their joint → shape rotations (n, 3, 3)."""
+    core_local = np.zeros((len(bodies), 4, 2))
+    for i, b in enumerate(bodies):
+        core_local[i, :3, 0] = b.placement.translation
+        core_local[i, 3, 0] = 1.0
+        core_local[i, :3, 1] = b.placement.rotation[:, 2] * b.shape.half_length
+    Rt_local = np.array([np.array(b.placement.rotation).T for b in bodies]).reshape(-1, 3, 3)
+    return core_local, Rt_local
+
+
 _E0 = np.zeros(0)
-_ONES3 = np.ones(3)
 
 
 class CollisionDistance(InequalityTerm):
@@ -241,6 +376,30 @@ class CollisionDistance(InequalityTerm):
                  name: str | None = None):
         super().__init__(robot.nv, name)
         self.robot = robot
+        self._model = robot.model
+        self._set_parameters(safety_distance, influence_distance, kp, kd, witness_gap, second_order)
+        cm = self.collision_model = _collision_model(robot, collision_model)
+        robot_bodies, of_link = _robot_bodies(robot, cm)
+        obstacle_links = _obstacle_links(robot, cm, links)
+        self.obstacles: list[Obstacle] = list(obstacles)
+        bodies = robot_bodies + _obstacle_bodies(self.obstacles)
+        self.self_pairs = tuple(_self_pairs(robot, cm, self_collision))
+        pairs = _pair_list(obstacle_links, len(self.obstacles), self.self_pairs, of_link, len(robot_bodies))
+        self.n_pairs = len(pairs.kinds)
+        self._kinds = pairs.kinds
+        self._pair_names = [(bodies[a].name, bodies[b].name) for a, b in zip(pairs.a, pairs.b)]
+        slots = _joint_slots(self._model, bodies)
+        tables = pair_tables([b.shape for b in bodies], pairs.a, pairs.b, slots.of_body, pairs.obstacle)
+        self._I, self._K, self._bound_sum = tables
+        self._broad_sq = (self._bound_sum + self.influence_distance) ** 2
+        self._n_robot = len(robot_bodies)
+        self._moving_joints = slots.joints
+        self._robot_slot = slots.of_body[:self._n_robot]
+        self._masks = slots.masks
+        self._core_local, self._Rt_local = _local_cores(robot_bodies)
+        self._allocate(len(bodies))
+
+    def _set_parameters(self, safety_distance, influence_distance, kp, kd, witness_gap, second_order) -> None:
         self.second_order = bool(second_order)
         self.safety_distance = as_scalar("safety_distance", safety_distance)
         if self.safety_distance < 0:
@@ -252,165 +411,19 @@ class CollisionDistance(InequalityTerm):
         self.kp = as_scalar("kp", kp, minimum=0.0, strict=True)
         self.kd = 2.0 * np.sqrt(self.kp) if kd is None else as_scalar("kd", kd, minimum=0.0)
         self.witness_gap = as_scalar("witness_gap", witness_gap, minimum=0.0)
-        cm = robot_collision_model(robot) if collision_model is None else collision_model
-        if not isinstance(cm, RobotCollisionModel):
-            raise InvalidParameterError(f"collision_model must be a RobotCollisionModel, got {collision_model!r}")
-        self.collision_model = cm
-        model = robot.model
-        self._model = model
+
+    def _allocate(self, n_bodies: int) -> None:
+        """Per-step state and the kernels' buffers."""
+        P = self.n_pairs
         self._data = None  # the data of the Kinematics last evaluated (see _update_robot)
-
-        def check_link(link):
-            if not isinstance(link, str) or link not in cm.links:
-                raise UnknownFrameError(link, cm.links, hint=f"collision links of robot {robot.name!r}")
-            return link
-
-        # ---------------------------------------------------------- robot bodies
-        bodies: list[_Body] = []
-        link_bodies: dict[str, list[int]] = {}
-        for link, shapes in cm.links.items():
-            frame = model.frames[robot.frame_id(link)]
-            for shape in shapes:
-                link_bodies.setdefault(link, []).append(len(bodies))
-                bodies.append(_Body(link, shape, int(frame.parentJoint), frame.placement * shape.placement))
-        n_robot = len(bodies)
-        self._n_robot = n_robot
-        if links is None:
-            obstacle_links = [l for l in cm.links if model.frames[robot.frame_id(l)].parentJoint != 0]
-        else:
-            obstacle_links = [check_link(l) for l in links]
-            fixed = [l for l in obstacle_links if model.frames[robot.frame_id(l)].parentJoint == 0]
-            if fixed:
-                raise InvalidParameterError(
-                    f"links {fixed} are fixed to the world: no joint moves them, so their rows against obstacles "
-                    "would be zero (leave them out of `links`)")
-        # -------------------------------------------------------------- obstacles
-        self.obstacles: list[Obstacle] = list(obstacles)
-        seen = set()
-        for o in self.obstacles:
-            if not isinstance(o, Obstacle):
-                raise InvalidParameterError(f"obstacles must be Obstacle instances, got {o!r}")
-            if id(o) in seen:
-                raise InvalidParameterError(f"obstacle {o.name!r} is listed twice")
-            seen.add(id(o))
-            bodies.append(_Body(o.name, o.shape, -1, o.shape.placement))
-        self._bodies = bodies
-        nb = len(bodies)
-        # ------------------------------------------------------------------ pairs
-        if self_collision is True:
-            self_pairs = list(select_self_collision_pairs(robot, cm).pairs)
-        elif self_collision is False or self_collision is None:
-            self_pairs = []
-        else:
-            items = self_collision.pairs if isinstance(self_collision, PairSelection) else self_collision
-            self_pairs = []
-            for item in items:
-                if not (isinstance(item, (tuple, list)) and len(item) == 2):
-                    raise InvalidParameterError(f"self-collision pairs must be (link_a, link_b), got {item!r}")
-                a, b = check_link(item[0]), check_link(item[1])
-                if a == b:
-                    raise InvalidParameterError(f"a self-collision pair needs two different links, got {item!r}")
-                if bodies[link_bodies[a][0]].joint == bodies[link_bodies[b][0]].joint:
-                    raise InvalidParameterError(
-                        f"links {a!r} and {b!r} are moved by the same joint: their distance cannot change")
-                self_pairs.append((a, b))
-        pa, pb, kinds = [], [], []
-        for link in obstacle_links:
-            for k in range(len(self.obstacles)):
-                for i in link_bodies[link]:
-                    pa.append(i)
-                    pb.append(n_robot + k)
-                    kinds.append("obstacle")
-        for a, b in self_pairs:
-            for i in link_bodies[a]:
-                for j in link_bodies[b]:
-                    pa.append(i)
-                    pb.append(j)
-                    kinds.append("self")
-        self.self_pairs = tuple(self_pairs)
-        P = len(pa)
-        self.n_pairs = P
-        self._kinds = kinds
-        self._pair_names = [(bodies[a].name, bodies[b].name) for a, b in zip(pa, pb)]
-        pa = np.array(pa, dtype=np.intp)
-        pb = np.array(pb, dtype=np.intp)
-        self._pa, self._pb = pa, pb
-
-        # ------------------------------------------------------- constant arrays
-        # Pair tables of the compiled kernels (column meanings in taskstack.collision._kernels).
-        rho = np.array([b.shape.core_radius for b in bodies])
-        half = np.array([b.shape.half_length for b in bodies])
-        bound = rho + half  # bounding-sphere radius about the core centre
-        self._bound_sum = bound[pa] + bound[pb]
-        self._broad_sq = (self._bound_sum + self.influence_distance) ** 2
-        # Spheres, capsules and cylinders take part as their cores (a cylinder as its enclosing capsule).
-        exact = np.array([b.shape.kind != "box" for b in bodies], dtype=bool)
-        is_box = np.array([b.shape.kind == "box" for b in bodies], dtype=bool)
-        ea, eb = exact[pa], exact[pb]
-        method = np.full(P, M_SEGMENTS, dtype=np.intp)  # core–core pairs
-        method[(ea & is_box[pb]) | (is_box[pa] & eb)] = M_BOX  # core–box
-        method[is_box[pa] & is_box[pb]] = M_BOXES
-        seg = np.where(ea, pa, pb)  # box closed form: the segment side (body b when a is the box)
-        box = np.where(ea, pb, pa)
-        hbox = np.zeros((nb, 3))  # every body as a box: half extents, and the radius around them
-        rbox = np.zeros(nb)
-        for i, b in enumerate(bodies):
-            if b.shape.kind == "box":
-                hbox[i] = 0.5 * np.asarray(b.shape.size)
-            else:
-                hbox[i, 2] = b.shape.half_length
-                rbox[i] = b.shape.radius
-        a2, e2 = half[pa] ** 2, half[pb] ** 2  # |u_a|², |u_b|²: half axes have a fixed length
-        K = np.zeros((P, N_K))
-        K[:, K_E] = e2
-        K[:, K_AE] = a2 * e2
-        K[:, K_INV_E] = 1.0 / np.maximum(e2, 1e-300)
-        K[:, K_INV_A] = 1.0 / np.maximum(a2, 1e-300)
-        K[:, K_RHO_SUM] = rho[pa] + rho[pb]
-        K[:, K_RHO_A] = rho[pa]
-        K[:, K_RHO_B] = rho[pb]
-        K[:, K_SEG_RHO] = rho[seg]
-        K[:, K_BOX_R] = rbox[box]
-        K[:, K_BOX_H:K_BOX_H + 3] = hbox[np.where(method == M_BOXES, pb, box)]
-        K[:, K_BOX_HA:K_BOX_HA + 3] = hbox[pa]  # box–box pairs: body a's half extents (K_BOX_H: body b's)
-        K[:, K_DRIFT_A] = rbox[pa]
-        K[:, K_DRIFT_B] = rbox[pb]
-        self._K = K
-        # Robot bodies' cores in their joint frames, homogeneous: columns (centre, 1) and (half axis, 0).
-        self._core_local = np.zeros((n_robot, 4, 2))
-        for i, b in enumerate(bodies[:n_robot]):
-            self._core_local[i, :3, 0] = b.placement.translation
-            self._core_local[i, 3, 0] = 1.0
-            self._core_local[i, :3, 1] = b.placement.rotation[:, 2] * b.shape.half_length
-        self._moving_joints = sorted({b.joint for b in bodies[:n_robot]} - {0})
-        # Joint slot of each body: 0 = the world (universe and obstacles), k = moving joint k.
-        slot_of = {0: 0, -1: 0}
-        for k, j in enumerate(self._moving_joints):
-            slot_of[j] = k + 1
-        body_slot = np.array([slot_of[b.joint] for b in bodies], dtype=np.intp)
-        self._body_slot = body_slot
-        self._robot_slot = body_slot[:n_robot]
-        obstacle_of_pair = np.where([k == "obstacle" for k in kinds], pb - n_robot, -1) if P else np.zeros(0, np.intp)
-        self._I = (np.stack([pa, pb, seg, box, body_slot[pa], body_slot[pb], method, obstacle_of_pair],
-                            axis=1).astype(np.intp) if P else np.zeros((0, N_I), np.intp))
-        self._H = np.zeros((len(self._moving_joints) + 1, 4, 4))
+        self._H = np.zeros((len(self._moving_joints) + 1, 4, 4))  # joint placements per slot (slot 0: the world)
         self._H[0] = np.eye(4)
         self._oMi_refs: list = []
-        # Support masks: column i of ᴬJ moves joint j iff the joint of column i supports j.
-        nv = model.nv
-        self._masks = np.zeros((len(self._moving_joints) + 1, nv))
-        for k, j in enumerate(self._moving_joints):
-            for s in model.supports[j]:
-                if s != 0:
-                    jm = model.joints[s]
-                    self._masks[k + 1, jm.idx_v: jm.idx_v + jm.nv] = 1.0
-        self._CU = np.zeros((nb, 2, 3))  # world core of every body: centre, half axis
-        self._Rt = np.tile(np.eye(3), (nb, 1, 1))  # world → shape rotation of every body (box closed form)
-        self._Rt_local = np.array([np.array(b.placement.rotation).T for b in bodies[:n_robot]]).reshape(-1, 3, 3)
+        self._CU = np.zeros((n_bodies, 2, 3))  # world core of every body: centre, half axis
+        self._Rt = np.tile(np.eye(3), (n_bodies, 1, 1))  # world → shape rotation of every body
         # Obstacle motion (o, ȯ, ω, ö, ω̇ per row), refreshed when an obstacle's version changes.
-        n_obs = len(self.obstacles)
-        self._obs_versions = [-1] * n_obs
-        self._obs = np.zeros((n_obs, 15))
+        self._obs_versions = [-1] * len(self.obstacles)
+        self._obs = np.zeros((len(self.obstacles), 15))
         # Contact fallback memory: per pair its normal of the last evaluated step, and 1 if it had one.
         self._prev = np.zeros((P, 4))
         # Kernel outputs per pair (squared core-centre distances; narrow phase of the candidates).
@@ -422,7 +435,7 @@ class CollisionDistance(InequalityTerm):
         self._cache: _Evaluation | None = None
         self.active_pairs = np.zeros(0, dtype=np.intp)
         self.n_closest = 0
-        self._empty_C = np.zeros((0, nv))
+        self._empty_C = np.zeros((0, self._model.nv))
 
     # ------------------------------------------------------------- inspection
     @property
