@@ -213,8 +213,10 @@ def test_rate_and_acceleration_equal_finite_differences_of_the_distance(panda, k
             if closest:
                 features.add(report.free)
     assert min(checked["obstacle"], checked["self"]) >= 12, checked
-    if kind_a != "sphere" or kind_b != "sphere":
+    if "sphere" not in (kind_a, kind_b):  # a sphere's distance has no kinks: it gets no other witnesses
         assert checked["witness"] >= 5, checked
+    else:
+        assert checked["witness"] == 0, checked
     if {kind_a, kind_b} == {"capsule", "box"}:
         # The segment's end or interior against the box's face, edge or vertex.
         seg_side = 0 if kind_a == "capsule" else 1

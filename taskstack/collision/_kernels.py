@@ -632,16 +632,17 @@ def _segment_box_witnesses(p, I, K, CU, Rt, main, r, limit, buf, k, work):
     seg_side = 0 if s == I[p, I_A] else 1
     k0 = k
     zero = (0.0, 0.0, 0.0)
-    if _dot(u, u) > 0.0:
-        for end in (-1.0, 1.0):
-            ps, pb, _, x = _segment_box(_axpy(end, u, c), zero, bc, Rt, bx, h, work)
-            gap = _norm(_sub(ps, pb))
-            if gap > _CONTACT and gap - rho < limit:
-                _put_oriented(buf, k, gap - rho, _scale(1.0 / gap, _sub(ps, pb)), ps, pb, rho, seg_side)
-                buf[k, O_NFREE + seg_side] = 0.0
-                _put_box_point(buf, k, 1 - seg_side, Rt, bx, x, h)
-                if _is_new(buf, k, k0, main, r):
-                    k += 1
+    if _dot(u, u) == 0.0:
+        return k  # a point's distance to a convex set is C¹: no kinks, no other witnesses
+    for end in (-1.0, 1.0):
+        ps, pb, _, x = _segment_box(_axpy(end, u, c), zero, bc, Rt, bx, h, work)
+        gap = _norm(_sub(ps, pb))
+        if gap > _CONTACT and gap - rho < limit:
+            _put_oriented(buf, k, gap - rho, _scale(1.0 / gap, _sub(ps, pb)), ps, pb, rho, seg_side)
+            buf[k, O_NFREE + seg_side] = 0.0
+            _put_box_point(buf, k, 1 - seg_side, Rt, bx, x, h)
+            if _is_new(buf, k, k0, main, r):
+                k += 1
     for ax in range(3):
         j1, j2 = (ax + 1) % 3, (ax + 2) % 3
         b1, b2, ue = _axis(Rt, bx, j1), _axis(Rt, bx, j2), _scale(h[ax], _axis(Rt, bx, ax))
@@ -691,13 +692,13 @@ def _box_box_witnesses(p, I, K, CU, Rt, main, r, limit, buf, k, work):
 def _segments_witnesses(p, I, K, CU, main, r, limit, buf, k):
     """Sphere/capsule pair: each end of each core segment against the other core."""
     a, b = I[p, I_A], I[p, I_B]
+    if _dot(_vec(CU, a, 1), _vec(CU, a, 1)) == 0.0 or _dot(_vec(CU, b, 1), _vec(CU, b, 1)) == 0.0:
+        return k  # a point's distance to a convex set is C¹: no kinks, no other witnesses
     rho_a, rho_b, rho = K[p, K_RHO_A], K[p, K_RHO_B], K[p, K_RHO_SUM]
     k0 = k
     for side in range(2):
         X, Y = (a, b) if side == 0 else (b, a)
         cx, ux, cy, uy = _vec(CU, X, 0), _vec(CU, X, 1), _vec(CU, Y, 0), _vec(CU, Y, 1)
-        if _dot(ux, ux) == 0.0:
-            continue
         for end in (-1.0, 1.0):
             P = _axpy(end, ux, cx)
             tau = _clamp1(_dot(uy, _sub(P, cy)) / max(_dot(uy, uy), _TINY))
@@ -729,7 +730,9 @@ def _witnesses(p, I, K, CU, Rt, main, r, limit, buf, k, work):
     the closest edge of a box switching) d has a kink: ḋ drops at once, and a row on d alone
     meets the new branch too late. Each sub-distance that comes within ``limit`` gets its own row
     (exact, with its own closest features); a barrier on every branch keeps their minimum, d,
-    safe through the kinks. Witnesses that coincide with the closest points are left out.
+    safe through the kinks. Witnesses that coincide with the closest points are left out, and
+    a sphere (a point core) has none: the distance of a point to a convex set is C¹ (its
+    gradient, the unit normal, is continuous), so it has no kinks.
     """
     method = I[p, I_METHOD]
     if method == M_SEGMENTS:
