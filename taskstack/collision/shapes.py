@@ -12,9 +12,10 @@ Distances are computed on primitive shapes, never on meshes at every step:
 Every shape has a *core*: a segment (centre ``c``, half axis ``u``) and a core
 radius ``ρ`` such that the shape is the set of points within ``ρ`` of the core
 (spheres and capsules: exactly; boxes and cylinders: the shape lies *inside*
-that set). The collision term uses the cores for its broad phase and, for
-sphere/capsule pairs, for the exact closed-form distance
-(:mod:`taskstack.collision.geometry`).
+that set). The collision term uses the cores for its broad phase and its
+exact closed-form narrow phase (:mod:`taskstack.collision._kernels`): spheres,
+capsules and cylinders take part as their cores (a cylinder as its enclosing
+capsule, a conservative distance), boxes as themselves.
 
 Fitting (:func:`robot_collision_model`): the URDF's collision elements are
 read with ``pin.buildGeomFromUrdf`` (meshes resolve through the robot's
