@@ -528,7 +528,8 @@ class CollisionDistance(InequalityTerm):
         return ev.idx, ev.d, ev.ddot
 
     def distance(self, kin: Kinematics) -> float:
-        """Smallest distance (m) over all pairs at the current state (negative in penetration; inf without pairs).
+        """Smallest distance (m) over all pairs at the current state (negative in penetration; inf without pairs;
+        a cylinder counts as its enclosing capsule).
 
         Exact: when no pair is inside the influence zone, the pairs whose
         broad-phase bound is below the smallest centre distance are evaluated.
@@ -544,7 +545,8 @@ class CollisionDistance(InequalityTerm):
         return float(out[:, O_D].min())
 
     def distances(self, kin: Kinematics) -> np.ndarray:
-        """Exact distance (m) of every pair at the current state, in pair order (runs every pair's narrow phase)."""
+        """Exact distance (m) of every pair at the current state, in pair order (runs every pair's narrow phase; a
+        cylinder counts as its enclosing capsule)."""
         self._evaluate(kin)
         out = np.zeros(self.n_pairs)
         if self.n_pairs:
