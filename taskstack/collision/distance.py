@@ -24,16 +24,51 @@ surface point's own centripetal acceleration along n, ``ρ |ω × n|²``, is not
 a change of d: a capsule spinning about its axis keeps its distance.
 
 *Second order* (``second_order=True``, default). ``c`` collects what the rigid
-drift misses because the normal turns and the witness points slide: for
-sphere/capsule pairs (core distance δ = d + ρ_a + ρ_b)::
+drift misses because the normal turns and the closest points slide. It is exact
+(the envelope theorem over the free parameters of the two closest features,
+:func:`taskstack.collision._kernels.second_order`)::
 
-    c = |Δ̇⊥|²/δ − gᵀ H⁻¹ g                        (see :func:`taskstack.collision._kernels._curvature`)
+    c = |Δ̇⊥|²/δ − gᵀ H⁻¹ g,   g = n·Δ_xt + Δ̇⊥·Δ_x/δ,   H = Δ_xᵀΔ_x/δ          (m/s²)
 
-— the normal's rotation (≥ 0) minus the sliding along the capsule axes (≥ 0),
-exact by the envelope theorem. It is not small: several m/s² at 0.5 m/s past a
-16 cm hand capsule, enough to let a first-order row (``c = 0``, the classical
+with ``δ = d + ρ_a + ρ_b`` the core distance (m), ``Δ̇`` the relative velocity of
+the core points as material points (m/s), and ``x`` the free parameters: along a
+capsule's axis while its closest point is inside the segment (none at an end or
+for a sphere), along a box face (2), a box edge (1), a box vertex (0), each
+moving its point along a material direction ``t`` of its body (``Δ_x = ±t``,
+``Δ_xt = ±ω × t``, in the world frame at the current instant). The first term is
+the normal's rotation (≥ 0), the second the sliding of the closest points (≥ 0).
+It covers every pair the closed form handles: sphere/capsule pairs, sphere/
+capsule–box pairs (each combination of segment interior | end with box face |
+edge | vertex), box–box pairs (an edge of one box against the other), robot–
+obstacle and self pairs, static, moving and rotating obstacles, and penetration
+of a core or a box into a box (the separating-axis saddle point, δ < 0). Free
+features that are exactly parallel (a segment lying on a face: d has a kink
+there) make H singular; the solve is regularized, which gives a large negative
+``c`` (the safe side). It is not small: several m/s² at 0.5 m/s past a 16 cm
+hand capsule, enough to let a first-order row (``c = 0``, the classical
 approximation, ``second_order=False``) lose a centimetre of the safety distance.
-Pairs with a box or a cylinder use ``c = 0`` (first order).
+Without a second-order term (``c = 0``, first order): pairs whose sphere/capsule
+cores meet (contact fallback, see *Contact*).
+
+*Kinks.* Where the closest points jump — a capsule turning through parallel to
+a box face or to another capsule, the closest edge of a box switching — d is the
+minimum of two branches and ḋ drops at once: a row on the closest points alone
+meets the new branch too late (a box scene lost 6 mm that way). The distance
+of a pair is the smallest of a few sub-distances between sub-shapes (the core
+segment's ends, the box edges; :func:`taskstack.collision._kernels._witnesses`),
+each never below d; every one within ``d + witness_gap`` (and ``d_influence``)
+gets a row of its own, exact like the closest points' row. A barrier on each
+branch keeps their minimum safe; a branch entering at ``e ≥ witness_gap`` is
+stopped like a pair entering the influence zone (relative approach speeds up
+to ``√k_p · witness_gap``, 0.3 m/s by default; ``witness_gap = d_influence``
+gives every branch its row).
+
+*Cylinders* take part as their enclosing capsule (the core segment along the
+axis, radius r): d is then the distance to that capsule, never above the
+distance to the cylinder, and its row is exact, so keeping it above ``d_s``
+keeps the cylinder there too — conservative by at most r beyond the flat ends
+(0 along the side). (An exact cylinder model would need its rim's curvature and
+features that fcl's GJK witness points are too inexact to separate.)
 
 The barrier asks ``d`` to behave at least as well as a critically damped
 second-order system converging to the safety distance ``d_s``::
@@ -51,18 +86,18 @@ the joints can deliver the deceleration (the joint bounds may not allow it).
 
 **Implementation per step** (cost matters: this runs inside every control step).
 Steps 2–4 are one compiled call (:func:`taskstack.collision._kernels.evaluate`,
-numba) over precomputed pair tables; only python-fcl pairs go back to Python:
+numba) over precomputed pair tables:
 
 1. the step's :class:`~taskstack.kinematics.Kinematics` gives every joint
    placement and the spatial Jacobian ``ᴬJ``, and ``ᴬJ̇`` once per update
    (:meth:`~taskstack.kinematics.Kinematics.jacobian_time_variation`, shared);
 2. broad phase over all pairs: a lower bound of ``d`` from bounding spheres
    of the shapes' cores; only pairs whose bound is below ``d_influence`` go on;
-3. narrow phase: sphere/capsule pairs and sphere/capsule–box pairs in closed
-   form (exact; the algorithms of :mod:`taskstack.collision.geometry`), the
-   rest (box–box, cylinders, and a capsule core inside a box) through
-   python-fcl with preallocated objects whose transforms are refreshed only
-   for bodies of those pairs (``narrow_phase="fcl"`` sends every pair to fcl);
+3. narrow phase in closed form, exact, with the closest features: core–core
+   pairs (closest points of the core segments of spheres, capsules and
+   cylinders), core–box pairs (segment against box), box–box pairs (the 24
+   edge–box queries of the two boxes), and penetration into a box by the
+   separating axis theorem; then the other witnesses of the pairs in range;
 4. rows for the pairs with ``d < d_influence``: for a side on a link of
    parent joint j with drift point p, ``s = [n; p × n]``, the joint's spatial
    twist ``(v_s, ω) = ᴬJ_j v`` and drift ``A = ᴬJ̇_j v``::
@@ -72,13 +107,12 @@ numba) over precomputed pair tables; only python-fcl pairs go back to Python:
    which equals the task-point formula above (``ᴬJ_j``: joint j's columns of
    ``ᴬJ``, zero elsewhere).
 
-**Contact.** When the witness points coincide (contact, fcl penetration) or
-the cores of two swept spheres meet, the normal cannot be read from the
-geometry; the row then uses the pair's normal of the previous step, else the
-direction between the closest points of the shapes' cores (capsule axes,
-sphere centres, box centres), else between the centres. For sphere/capsule
-pairs the core direction stays exact in penetration. The row is never zero
-for lack of a direction.
+**Contact.** When the cores of two swept spheres meet the normal cannot be read
+from the geometry; the row then uses the pair's normal of the previous step,
+else the direction between the closest points of the cores (capsule axes,
+sphere centres), else between the centres, and has no second-order term: such
+a row pushes the shapes apart (a recovery row: the safety distance is lost
+already). The row is never zero for lack of a direction.
 """
 
 from __future__ import annotations
@@ -94,14 +128,12 @@ from ..exceptions import InvalidParameterError, UnknownFrameError
 from ..inequalities import InequalityTerm
 from ..kinematics import Kinematics
 from . import _kernels
-from ._kernels import (I_METHOD, K_AE, K_BOX_H, K_BOX_R, K_DRIFT_A, K_DRIFT_B, K_E, K_INV_A, K_INV_E,
-                       K_RHO_A, K_RHO_B, K_RHO_SUM, K_SEG_RHO, M_BOX, M_FCL, M_SEGMENTS, N_I, N_K, S_FALLBACK, S_FCL)
-from .geometry import FCL_RANK, fcl_query
+from ._kernels import N_OUT, O_D, O_N, O_NFREE, O_WA, O_WB, S_FALLBACK
 from .obstacles import Obstacle
 from .pairs import PairSelection, select_self_collision_pairs
 from .shapes import RobotCollisionModel, Shape, robot_collision_model
+from .tables import pair_tables
 
-NARROW_PHASES = ("auto", "fcl")
 
 class PairReport(NamedTuple):
     """Diagnostics of one pair at the last evaluated step (for plots and logs).
@@ -116,6 +148,9 @@ class PairReport(NamedTuple):
         normal: unit ``n`` from b to a; nan if skipped.
         active: True if the pair produced a row (``d < d_influence``).
         fallback: True if the normal came from the contact fallback.
+        free: Free parameters of the closest features on a and on b (segment interior 1, end 0;
+            box face 2, edge 1, vertex 0), as used by the second-order term; ``(-1, -1)``: no
+            second-order term (cores meeting, skipped pairs).
     """
 
     body_a: str
@@ -128,6 +163,7 @@ class PairReport(NamedTuple):
     normal: np.ndarray
     active: bool
     fallback: bool
+    free: tuple[int, int] = (-1, -1)
 
 
 class _Body(NamedTuple):
@@ -137,18 +173,155 @@ class _Body(NamedTuple):
     placement: pin.SE3  # shape pose in the joint frame (robot) or in the obstacle frame
 
 
+class _Pairs(NamedTuple):
+    """Every pair of the term: robot–obstacle pairs (link × obstacle × shape) first, then self pairs."""
+
+    a: np.ndarray  # body a (a robot body) of each pair
+    b: np.ndarray  # body b (an obstacle or a robot body)
+    kinds: list[str]  # "obstacle" or "self"
+    obstacle: np.ndarray  # obstacle index of body b, −1 for self pairs
+
+
+class _Slots(NamedTuple):
+    """Joint slots of the kernels: 0 is the world (universe and obstacles), k the k-th moving joint."""
+
+    joints: list[int]  # the moving joint of slot k + 1
+    of_body: np.ndarray  # slot of every body
+    masks: np.ndarray  # (slots, nv): 1 where a column of ᴬJ moves the slot's joint
+
+
 class _Evaluation(NamedTuple):
-    idx: np.ndarray  # pair indices of the rows (d < d_influence)
+    idx: np.ndarray  # pair of every row (d < d_influence)
     d: np.ndarray
     ddot: np.ndarray
     C: np.ndarray
     lower: np.ndarray
     upper: np.ndarray
     narrow_idx: np.ndarray  # pairs that went through the narrow phase
+    n_closest: int  # the first n_closest rows are the pairs' closest points, the rest other witnesses
+
+
+def _collision_model(robot, collision_model) -> RobotCollisionModel:
+    cm = robot_collision_model(robot) if collision_model is None else collision_model
+    if not isinstance(cm, RobotCollisionModel):
+        raise InvalidParameterError(f"collision_model must be a RobotCollisionModel, got {collision_model!r}")
+    return cm
+
+
+def _check_link(robot, cm: RobotCollisionModel, link) -> str:
+    if not isinstance(link, str) or link not in cm.links:
+        raise UnknownFrameError(link, cm.links, hint=f"collision links of robot {robot.name!r}")
+    return link
+
+
+def _parent_joint(robot, link: str) -> int:
+    return int(robot.model.frames[robot.frame_id(link)].parentJoint)
+
+
+def _robot_bodies(robot, cm: RobotCollisionModel) -> tuple[list[_Body], dict[str, list[int]]]:
+    """Every shape of every collision link, placed in its parent joint's frame, and each link's bodies."""
+    bodies: list[_Body] = []
+    of_link: dict[str, list[int]] = {}
+    for link, shapes in cm.links.items():
+        frame = robot.model.frames[robot.frame_id(link)]
+        for shape in shapes:
+            of_link.setdefault(link, []).append(len(bodies))
+            bodies.append(_Body(link, shape, int(frame.parentJoint), frame.placement * shape.placement))
+    return bodies, of_link
+
+
+def _obstacle_links(robot, cm: RobotCollisionModel, links) -> list[str]:
+    """The links checked against the obstacles: by default every collision link that a joint moves."""
+    if links is None:
+        return [l for l in cm.links if _parent_joint(robot, l) != 0]
+    chosen = [_check_link(robot, cm, l) for l in links]
+    fixed = [l for l in chosen if _parent_joint(robot, l) == 0]
+    if fixed:
+        raise InvalidParameterError(
+            f"links {fixed} are fixed to the world: no joint moves them, so their rows against obstacles "
+            "would be zero (leave them out of `links`)")
+    return chosen
+
+
+def _obstacle_bodies(obstacles: list[Obstacle]) -> list[_Body]:
+    seen = set()
+    for o in obstacles:
+        if not isinstance(o, Obstacle):
+            raise InvalidParameterError(f"obstacles must be Obstacle instances, got {o!r}")
+        if id(o) in seen:
+            raise InvalidParameterError(f"obstacle {o.name!r} is listed twice")
+        seen.add(id(o))
+    return [_Body(o.name, o.shape, -1, o.shape.placement) for o in obstacles]
+
+
+def _self_pairs(robot, cm: RobotCollisionModel, self_collision) -> list[tuple[str, str]]:
+    """The self-collision link pairs: none, the selection of :func:`select_self_collision_pairs`, or the given ones."""
+    if self_collision is True:
+        return list(select_self_collision_pairs(robot, cm).pairs)
+    if self_collision is False or self_collision is None:
+        return []
+    items = self_collision.pairs if isinstance(self_collision, PairSelection) else self_collision
+    pairs = []
+    for item in items:
+        if not (isinstance(item, (tuple, list)) and len(item) == 2):
+            raise InvalidParameterError(f"self-collision pairs must be (link_a, link_b), got {item!r}")
+        a, b = _check_link(robot, cm, item[0]), _check_link(robot, cm, item[1])
+        if a == b:
+            raise InvalidParameterError(f"a self-collision pair needs two different links, got {item!r}")
+        if _parent_joint(robot, a) == _parent_joint(robot, b):
+            raise InvalidParameterError(
+                f"links {a!r} and {b!r} are moved by the same joint: their distance cannot change")
+        pairs.append((a, b))
+    return pairs
+
+
+def _pair_list(obstacle_links, n_obstacles: int, self_pairs, of_link: dict[str, list[int]], n_robot: int) -> _Pairs:
+    pa, pb, kinds, obstacle = [], [], [], []
+    for link in obstacle_links:
+        for k in range(n_obstacles):
+            for i in of_link[link]:
+                pa.append(i)
+                pb.append(n_robot + k)
+                kinds.append("obstacle")
+                obstacle.append(k)
+    for a, b in self_pairs:
+        for i in of_link[a]:
+            for j in of_link[b]:
+                pa.append(i)
+                pb.append(j)
+                kinds.append("self")
+                obstacle.append(-1)
+    return _Pairs(np.array(pa, dtype=np.intp), np.array(pb, dtype=np.intp), kinds, np.array(obstacle, dtype=np.intp))
+
+
+def _joint_slots(model, bodies: list[_Body]) -> _Slots:
+    joints = sorted({b.joint for b in bodies if b.joint >= 0} - {0})
+    slot_of = {0: 0, -1: 0}
+    for k, j in enumerate(joints):
+        slot_of[j] = k + 1
+    # Support masks: column i of ᴬJ moves joint j iff the joint of column i supports j.
+    masks = np.zeros((len(joints) + 1, model.nv))
+    for k, j in enumerate(joints):
+        for s in model.supports[j]:
+            if s != 0:
+                jm = model.joints[s]
+                masks[k + 1, jm.idx_v: jm.idx_v + jm.nv] = 1.0
+    return _Slots(joints, np.array([slot_of[b.joint] for b in bodies], dtype=np.intp), masks)
+
+
+def _local_cores(bodies: list[_Body]) -> tuple[np.ndarray, np.ndarray]:
+    """Robot bodies' cores in their joint frames, homogeneous ((n, 4, 2): columns (centre, 1) and (half axis, 0)),
+    and their joint → shape rotations (n, 3, 3)."""
+    core_local = np.zeros((len(bodies), 4, 2))
+    for i, b in enumerate(bodies):
+        core_local[i, :3, 0] = b.placement.translation
+        core_local[i, 3, 0] = 1.0
+        core_local[i, :3, 1] = b.placement.rotation[:, 2] * b.shape.half_length
+    Rt_local = np.array([np.array(b.placement.rotation).T for b in bodies]).reshape(-1, 3, 3)
+    return core_local, Rt_local
 
 
 _E0 = np.zeros(0)
-_ONES3 = np.ones(3)
 
 
 class CollisionDistance(InequalityTerm):
@@ -173,19 +346,20 @@ class CollisionDistance(InequalityTerm):
         influence_distance: ``d_influence`` (m) > ``d_s``: pairs farther apart get no row.
         kp: ``k_p`` (1/s²) > 0.
         kd: ``k_d`` (1/s) ≥ 0; default ``2√k_p`` (critically damped).
-        narrow_phase: ``"auto"`` (closed form for sphere/capsule pairs and sphere/capsule–box
-            pairs, python-fcl for the rest) or ``"fcl"`` (python-fcl for every pair).
+        witness_gap: ``g`` (m) ≥ 0: the other local witnesses of a pair (segment ends, box
+            edges; see *Kinks* in the module docstring) within ``d + g`` of the pair's distance
+            get rows of their own; 0 gives one row per pair.
         second_order: Include the normal's rotation and the witness points' sliding in d̈
-            (exact for sphere/capsule pairs; see the module docstring). False gives the
+            (exact for every pair; see the module docstring). False gives the
             classical first-order row: less safe at speed, and hardly cheaper now that the
             rows are compiled (under a microsecond for 20 rows).
-        contact_tolerance: Distance (m) at or below which the normal is not read from fcl's
-            witness points (see the module docstring).
         name: Term name.
 
     Attributes:
         active_pairs: Pair indices (into :attr:`pair_names`) of the rows of the last
-            evaluated step, in row order.
+            evaluated step, in row order: first one row per pair with ``d < d_influence`` (its
+            closest points), then the rows of other witnesses (a pair appears again there).
+        n_closest: How many leading rows of the last evaluated step are closest-point rows.
 
     Raises:
         InvalidParameterError: negative ``d_s``, ``d_influence ≤ d_s``, non-positive ``k_p``,
@@ -198,10 +372,34 @@ class CollisionDistance(InequalityTerm):
                  self_collision: bool | PairSelection | Sequence[tuple[str, str]] = False,
                  collision_model: RobotCollisionModel | None = None, safety_distance: float = 0.05,
                  influence_distance: float = 0.15, kp: float = 100.0, kd: float | None = None,
-                 narrow_phase: str = "auto", second_order: bool = True, contact_tolerance: float = 1e-6,
+                 witness_gap: float = 0.03, second_order: bool = True,
                  name: str | None = None):
         super().__init__(robot.nv, name)
         self.robot = robot
+        self._model = robot.model
+        self._set_parameters(safety_distance, influence_distance, kp, kd, witness_gap, second_order)
+        cm = self.collision_model = _collision_model(robot, collision_model)
+        robot_bodies, of_link = _robot_bodies(robot, cm)
+        obstacle_links = _obstacle_links(robot, cm, links)
+        self.obstacles: list[Obstacle] = list(obstacles)
+        bodies = robot_bodies + _obstacle_bodies(self.obstacles)
+        self.self_pairs = tuple(_self_pairs(robot, cm, self_collision))
+        pairs = _pair_list(obstacle_links, len(self.obstacles), self.self_pairs, of_link, len(robot_bodies))
+        self.n_pairs = len(pairs.kinds)
+        self._kinds = pairs.kinds
+        self._pair_names = [(bodies[a].name, bodies[b].name) for a, b in zip(pairs.a, pairs.b)]
+        slots = _joint_slots(self._model, bodies)
+        tables = pair_tables([b.shape for b in bodies], pairs.a, pairs.b, slots.of_body, pairs.obstacle)
+        self._I, self._K, self._bound_sum = tables
+        self._broad_sq = (self._bound_sum + self.influence_distance) ** 2
+        self._n_robot = len(robot_bodies)
+        self._moving_joints = slots.joints
+        self._robot_slot = slots.of_body[:self._n_robot]
+        self._masks = slots.masks
+        self._core_local, self._Rt_local = _local_cores(robot_bodies)
+        self._allocate(len(bodies))
+
+    def _set_parameters(self, safety_distance, influence_distance, kp, kd, witness_gap, second_order) -> None:
         self.second_order = bool(second_order)
         self.safety_distance = as_scalar("safety_distance", safety_distance)
         if self.safety_distance < 0:
@@ -212,188 +410,32 @@ class CollisionDistance(InequalityTerm):
                 f"influence_distance must be > safety_distance ({self.safety_distance!r} m), got {influence_distance!r}")
         self.kp = as_scalar("kp", kp, minimum=0.0, strict=True)
         self.kd = 2.0 * np.sqrt(self.kp) if kd is None else as_scalar("kd", kd, minimum=0.0)
-        self.contact_tolerance = as_scalar("contact_tolerance", contact_tolerance, minimum=0.0)
-        if narrow_phase not in NARROW_PHASES:
-            raise InvalidParameterError(f"unknown narrow_phase {narrow_phase!r}; valid: {', '.join(NARROW_PHASES)}")
-        self.narrow_phase = narrow_phase
-        cm = robot_collision_model(robot) if collision_model is None else collision_model
-        if not isinstance(cm, RobotCollisionModel):
-            raise InvalidParameterError(f"collision_model must be a RobotCollisionModel, got {collision_model!r}")
-        self.collision_model = cm
-        model = robot.model
-        self._model = model
+        self.witness_gap = as_scalar("witness_gap", witness_gap, minimum=0.0)
+
+    def _allocate(self, n_bodies: int) -> None:
+        """Per-step state and the kernels' buffers."""
+        P = self.n_pairs
         self._data = None  # the data of the Kinematics last evaluated (see _update_robot)
-
-        def check_link(link):
-            if not isinstance(link, str) or link not in cm.links:
-                raise UnknownFrameError(link, cm.links, hint=f"collision links of robot {robot.name!r}")
-            return link
-
-        # ---------------------------------------------------------- robot bodies
-        bodies: list[_Body] = []
-        link_bodies: dict[str, list[int]] = {}
-        for link, shapes in cm.links.items():
-            frame = model.frames[robot.frame_id(link)]
-            for shape in shapes:
-                link_bodies.setdefault(link, []).append(len(bodies))
-                bodies.append(_Body(link, shape, int(frame.parentJoint), frame.placement * shape.placement))
-        n_robot = len(bodies)
-        self._n_robot = n_robot
-        if links is None:
-            obstacle_links = [l for l in cm.links if model.frames[robot.frame_id(l)].parentJoint != 0]
-        else:
-            obstacle_links = [check_link(l) for l in links]
-            fixed = [l for l in obstacle_links if model.frames[robot.frame_id(l)].parentJoint == 0]
-            if fixed:
-                raise InvalidParameterError(
-                    f"links {fixed} are fixed to the world: no joint moves them, so their rows against obstacles "
-                    "would be zero (leave them out of `links`)")
-        # -------------------------------------------------------------- obstacles
-        self.obstacles: list[Obstacle] = list(obstacles)
-        seen = set()
-        for o in self.obstacles:
-            if not isinstance(o, Obstacle):
-                raise InvalidParameterError(f"obstacles must be Obstacle instances, got {o!r}")
-            if id(o) in seen:
-                raise InvalidParameterError(f"obstacle {o.name!r} is listed twice")
-            seen.add(id(o))
-            bodies.append(_Body(o.name, o.shape, -1, o.shape.placement))
-        self._bodies = bodies
-        nb = len(bodies)
-        # ------------------------------------------------------------------ pairs
-        if self_collision is True:
-            self_pairs = list(select_self_collision_pairs(robot, cm).pairs)
-        elif self_collision is False or self_collision is None:
-            self_pairs = []
-        else:
-            items = self_collision.pairs if isinstance(self_collision, PairSelection) else self_collision
-            self_pairs = []
-            for item in items:
-                if not (isinstance(item, (tuple, list)) and len(item) == 2):
-                    raise InvalidParameterError(f"self-collision pairs must be (link_a, link_b), got {item!r}")
-                a, b = check_link(item[0]), check_link(item[1])
-                if a == b:
-                    raise InvalidParameterError(f"a self-collision pair needs two different links, got {item!r}")
-                if bodies[link_bodies[a][0]].joint == bodies[link_bodies[b][0]].joint:
-                    raise InvalidParameterError(
-                        f"links {a!r} and {b!r} are moved by the same joint: their distance cannot change")
-                self_pairs.append((a, b))
-        pa, pb, kinds = [], [], []
-        for link in obstacle_links:
-            for k in range(len(self.obstacles)):
-                for i in link_bodies[link]:
-                    pa.append(i)
-                    pb.append(n_robot + k)
-                    kinds.append("obstacle")
-        for a, b in self_pairs:
-            for i in link_bodies[a]:
-                for j in link_bodies[b]:
-                    pa.append(i)
-                    pb.append(j)
-                    kinds.append("self")
-        self.self_pairs = tuple(self_pairs)
-        P = len(pa)
-        self.n_pairs = P
-        self._kinds = kinds
-        self._pair_names = [(bodies[a].name, bodies[b].name) for a, b in zip(pa, pb)]
-        pa = np.array(pa, dtype=np.intp)
-        pb = np.array(pb, dtype=np.intp)
-        self._pa, self._pb = pa, pb
-
-        # ------------------------------------------------------- constant arrays
-        # Pair tables of the compiled kernels (column meanings in taskstack.collision._kernels).
-        rho = np.array([b.shape.core_radius for b in bodies])
-        half = np.array([b.shape.half_length for b in bodies])
-        bound = rho + half  # bounding-sphere radius about the core centre
-        self._bound_sum = bound[pa] + bound[pb]
-        self._broad_sq = (self._bound_sum + self.influence_distance) ** 2
-        exact = np.array([b.shape.exact_core for b in bodies], dtype=bool)
-        is_box = np.array([b.shape.kind == "box" for b in bodies], dtype=bool)
-        ea, eb = exact[pa], exact[pb]
-        exact_pair = ea & eb  # sphere/capsule pairs: the second-order correction is exact for them
-        method = np.full(P, M_FCL, dtype=np.intp)
-        if narrow_phase == "auto":
-            # Closed form: sphere/capsule pairs, and sphere/capsule–box pairs (the box taking the place of a core).
-            method[(ea & is_box[pb]) | (is_box[pa] & eb)] = M_BOX
-            method[exact_pair] = M_SEGMENTS
-        seg = np.where(ea, pa, pb)  # box closed form: the segment side (body b when a is the box)
-        box = np.where(ea, pb, pa)
-        hbox = np.zeros((nb, 3))  # every body as a box: half extents, and the radius around them
-        rbox = np.zeros(nb)
-        for i, b in enumerate(bodies):
-            if b.shape.kind == "box":
-                hbox[i] = 0.5 * np.asarray(b.shape.size)
-            elif b.shape.exact_core:
-                hbox[i, 2] = b.shape.half_length
-                rbox[i] = b.shape.radius
-        a2, e2 = half[pa] ** 2, half[pb] ** 2  # |u_a|², |u_b|²: half axes have a fixed length
-        K = np.zeros((P, N_K))
-        K[:, K_E] = e2
-        K[:, K_AE] = a2 * e2
-        K[:, K_INV_E] = 1.0 / np.maximum(e2, 1e-300)
-        K[:, K_INV_A] = 1.0 / np.maximum(a2, 1e-300)
-        K[:, K_RHO_SUM] = rho[pa] + rho[pb]
-        K[:, K_RHO_A] = rho[pa]
-        K[:, K_RHO_B] = rho[pb]
-        K[:, K_SEG_RHO] = rho[seg]
-        K[:, K_BOX_R] = rbox[box]
-        K[:, K_BOX_H:K_BOX_H + 3] = hbox[box]
-        K[:, K_DRIFT_A] = rbox[pa]
-        K[:, K_DRIFT_B] = rbox[pb]
-        self._K = K
-        self._swap = np.array([FCL_RANK[bodies[i].shape.kind] > FCL_RANK[bodies[j].shape.kind]
-                               for i, j in zip(pa, pb)], dtype=bool)
-        # Robot bodies' cores in their joint frames, homogeneous: columns (centre, 1) and (half axis, 0).
-        self._core_local = np.zeros((n_robot, 4, 2))
-        for i, b in enumerate(bodies[:n_robot]):
-            self._core_local[i, :3, 0] = b.placement.translation
-            self._core_local[i, 3, 0] = 1.0
-            self._core_local[i, :3, 1] = b.placement.rotation[:, 2] * b.shape.half_length
-        self._moving_joints = sorted({b.joint for b in bodies[:n_robot]} - {0})
-        # Joint slot of each body: 0 = the world (universe and obstacles), k = moving joint k.
-        slot_of = {0: 0, -1: 0}
-        for k, j in enumerate(self._moving_joints):
-            slot_of[j] = k + 1
-        body_slot = np.array([slot_of[b.joint] for b in bodies], dtype=np.intp)
-        self._body_slot = body_slot
-        self._robot_slot = body_slot[:n_robot]
-        obstacle_of_pair = np.where([k == "obstacle" for k in kinds], pb - n_robot, -1) if P else np.zeros(0, np.intp)
-        self._I = (np.stack([pa, pb, seg, box, body_slot[pa], body_slot[pb], method, obstacle_of_pair, exact_pair],
-                            axis=1).astype(np.intp) if P else np.zeros((0, N_I), np.intp))
-        self._H = np.zeros((len(self._moving_joints) + 1, 4, 4))
+        self._H = np.zeros((len(self._moving_joints) + 1, 4, 4))  # joint placements per slot (slot 0: the world)
         self._H[0] = np.eye(4)
         self._oMi_refs: list = []
-        # Support masks: column i of ᴬJ moves joint j iff the joint of column i supports j.
-        nv = model.nv
-        self._masks = np.zeros((len(self._moving_joints) + 1, nv))
-        for k, j in enumerate(self._moving_joints):
-            for s in model.supports[j]:
-                if s != 0:
-                    jm = model.joints[s]
-                    self._masks[k + 1, jm.idx_v: jm.idx_v + jm.nv] = 1.0
-        self._CU = np.zeros((nb, 2, 3))  # world core of every body: centre, half axis
-        self._Rt = np.tile(np.eye(3), (nb, 1, 1))  # world → shape rotation of every body (box closed form)
-        self._Rt_local = np.array([np.array(b.placement.rotation).T for b in bodies[:n_robot]]).reshape(-1, 3, 3)
+        self._CU = np.zeros((n_bodies, 2, 3))  # world core of every body: centre, half axis
+        self._Rt = np.tile(np.eye(3), (n_bodies, 1, 1))  # world → shape rotation of every body
         # Obstacle motion (o, ȯ, ω, ö, ω̇ per row), refreshed when an obstacle's version changes.
-        n_obs = len(self.obstacles)
-        self._obs_versions = [-1] * n_obs
-        self._obs = np.zeros((n_obs, 15))
+        self._obs_versions = [-1] * len(self.obstacles)
+        self._obs = np.zeros((len(self.obstacles), 15))
         # Contact fallback memory: per pair its normal of the last evaluated step, and 1 if it had one.
         self._prev = np.zeros((P, 4))
         # Kernel outputs per pair (squared core-centre distances; narrow phase of the candidates).
         self._dsq = np.zeros(P)
-        self._narrow_out = np.zeros((P, 10))
+        self._narrow_out = np.zeros((P, N_OUT))
         self._status = np.zeros(P, dtype=np.int8)
-        # python-fcl objects, created on first use; transforms refreshed once per step (per version) per body.
-        self._fcl_objects: list = [None] * nb
-        self._fcl_stamp = [-1] * nb
-        self._fcl_result = None
-        self._stamp = 0
         self._cache_key = None
         self._cache_kin = None
         self._cache: _Evaluation | None = None
         self.active_pairs = np.zeros(0, dtype=np.intp)
-        self._empty_C = np.zeros((0, nv))
+        self.n_closest = 0
+        self._empty_C = np.zeros((0, self._model.nv))
 
     # ------------------------------------------------------------- inspection
     @property
@@ -436,75 +478,11 @@ class CollisionDistance(InequalityTerm):
         for k, M in self._oMi_refs:
             H[k] = M.np
 
-    def _fcl_object(self, body: int):
-        obj = self._fcl_objects[body]
-        if obj is None:
-            import fcl
-
-            obj = self._fcl_objects[body] = fcl.CollisionObject(self._bodies[body].shape.fcl_geometry(), fcl.Transform())
-        b = self._bodies[body]
-        stamp = self.obstacles[body - self._n_robot].version if b.joint < 0 else self._stamp
-        if self._fcl_stamp[body] != stamp:
-            self._fcl_stamp[body] = stamp
-            if b.joint < 0:
-                pose = self.obstacles[body - self._n_robot].shape_pose
-                obj.setRotation(pose.rotation)
-                obj.setTranslation(pose.translation)
-            else:
-                Hj = self._H[self._body_slot[body]]
-                rot = Hj[:3, :3]
-                obj.setRotation(rot.dot(b.placement.rotation))
-                obj.setTranslation(rot.dot(b.placement.translation) + Hj[:3, 3])
-        return obj
-
-    def _narrow_fcl(self, idx: np.ndarray):
-        """python-fcl for pairs ``idx`` (sphere < capsule < box < cylinder order for fcl's dedicated solvers):
-        ``(d, n, w_a, w_b, fallback)``."""
-        import fcl
-
-        if self._fcl_result is None:
-            self._fcl_result = fcl.DistanceResult()
-        res = self._fcl_result
-        pa, pb, swap = self._pa, self._pb, self._swap
-        n_rows = idx.size
-        d = np.empty(n_rows)
-        wa = np.empty((n_rows, 3))
-        wb = np.empty((n_rows, 3))
-        for r, p in enumerate(idx.tolist()):
-            oa, ob = self._fcl_object(int(pa[p])), self._fcl_object(int(pb[p]))
-            if swap[p]:
-                d[r], wb[r], wa[r] = fcl_query(ob, oa, res)
-            else:
-                d[r], wa[r], wb[r] = fcl_query(oa, ob, res)
-        diff = wa - wb
-        sep = np.sqrt((diff * diff).dot(_ONES3))
-        tol = self.contact_tolerance
-        # Contact or penetration: fcl's witness points give no reliable direction there.
-        sep_ok = (d > tol) & (sep > tol) & (sep > 1e-9)
-        n = np.zeros_like(diff)
-        n[sep_ok] = diff[sep_ok] / sep[sep_ok, None]
-        fallback = ~sep_ok
-        for k in np.flatnonzero(fallback).tolist():
-            n[k] = _kernels.contact_normal(int(idx[k]), self._I, self._CU, self._prev)
-        return d, n, wa, wb, fallback
-
     def _narrow(self, idx: np.ndarray):
-        """(idx, d, n, w_a, w_b, fallback) for pairs ``idx``, reordered: closed-form pairs first, then fcl."""
-        d, n, wa, wb, status = _kernels.narrow_phase(idx, self._I, self._K, self._CU, self._Rt, self._prev)
-        return self._with_fcl(idx, d, n, wa, wb, status)
-
-    def _with_fcl(self, idx, d, n, wa, wb, status):
-        """Completes a closed-form narrow phase (in ``idx`` order) with python-fcl for the pairs it left
-        (status ``S_FCL``); those go last, pairs without a closed form before cores found inside a box."""
-        fallback = status == S_FALLBACK
-        fc = status == S_FCL
-        if not np.count_nonzero(fc):
-            return idx, d, n, wa, wb, fallback
-        no_closed = self._I[idx, I_METHOD] == M_FCL
-        fcl_ids = np.concatenate((idx[fc & no_closed], idx[fc & ~no_closed]))
-        ok = ~fc
-        parts = zip((idx, d, n, wa, wb, fallback), (fcl_ids, *self._narrow_fcl(fcl_ids)))
-        return tuple(np.concatenate((closed[ok], fcl)) for closed, fcl in parts)
+        """``(idx, out, fallback)``: the narrow phase of pairs ``idx`` (rows with columns ``O_*`` of
+        :mod:`taskstack.collision._kernels`) and whether each normal came from the contact fallback."""
+        out, status = _kernels.narrow_phase(idx, self._I, self._K, self._CU, self._Rt, self._prev)
+        return idx, out, status == S_FALLBACK
 
     def _evaluate(self, kin: Kinematics) -> _Evaluation:
         # Keyed on the state itself: an update at the same (q, v) (an env measuring the robot for its
@@ -517,33 +495,21 @@ class CollisionDistance(InequalityTerm):
         ev = self._evaluate_state(kin)
         self._cache_key, self._cache = key, ev
         self.active_pairs = ev.idx
+        self.n_closest = ev.n_closest
         return ev
 
     def _evaluate_state(self, kin: Kinematics) -> _Evaluation:
-        """Steps 1–4 of the module docstring at ``kin``'s state: one compiled call, plus python-fcl (in Python,
-        then the rows' kernel) when a candidate pair needs it."""
+        """Steps 1–4 of the module docstring at ``kin``'s state: one compiled call."""
         self._sync_obstacles()
         self._update_robot(kin)
-        self._stamp += 1
-        data, v = self._data, kin.v
-        n_fcl, cand, ids, C, R = _kernels.evaluate(
+        data = self._data
+        cand, ids, n_closest, C, R = _kernels.evaluate(
             self._H, self._core_local, self._Rt_local, self._robot_slot, self._CU, self._Rt, self._I, self._K,
-            self._broad_sq, self._prev, data.J, data.dJ, v, self._masks, self._obs,
-            self.influence_distance, self.safety_distance, self.kp, self.kd, self.second_order,
+            self._broad_sq, self._prev, data.J, data.dJ, kin.v, self._masks, self._obs,
+            self.influence_distance, self.safety_distance, self.kp, self.kd, self.second_order, self.witness_gap,
             self._dsq, self._narrow_out, self._status)
-        if n_fcl:
-            m = cand.size
-            out = self._narrow_out[:m]
-            cand, d, n, wa, wb, _ = self._with_fcl(cand, out[:, 0].copy(), out[:, 1:4].copy(), out[:, 4:7].copy(),
-                                                   out[:, 7:10].copy(), self._status[:m])
-            keep = d < self.influence_distance
-            ids = cand[keep]
-            C, R = _kernels.rows(ids, d[keep], n[keep], wa[keep], wb[keep], self._I, self._K, self._CU, data.J,
-                                 data.dJ, v, self._masks, self._obs, self.safety_distance, self.kp, self.kd,
-                                 self.second_order)
-            _kernels.remember_normals(self._prev, cand, n)  # contact fallback memory for the next step
         d, lower, ddot, upper = R
-        return _Evaluation(ids, d, ddot, C, lower, upper, cand)
+        return _Evaluation(ids, d, ddot, C, lower, upper, cand, n_closest)
 
     # ------------------------------------------------------------- interface
     def compute(self, kin: Kinematics) -> LinearInequality:
@@ -562,7 +528,8 @@ class CollisionDistance(InequalityTerm):
         return ev.idx, ev.d, ev.ddot
 
     def distance(self, kin: Kinematics) -> float:
-        """Smallest distance (m) over all pairs at the current state (negative in penetration; inf without pairs).
+        """Smallest distance (m) over all pairs at the current state (negative in penetration; inf without pairs;
+        a cylinder counts as its enclosing capsule).
 
         Exact: when no pair is inside the influence zone, the pairs whose
         broad-phase bound is below the smallest centre distance are evaluated.
@@ -574,16 +541,17 @@ class CollisionDistance(InequalityTerm):
             return float(ev.d.min())
         centre = np.sqrt(self._dsq)  # the core centres lie inside the shapes: an upper bound of each d
         lb = centre - self._bound_sum
-        _, d, *_ = self._narrow(np.flatnonzero(lb <= centre.min()))
-        return float(d.min())
+        _, out, _ = self._narrow(np.flatnonzero(lb <= centre.min()))
+        return float(out[:, O_D].min())
 
     def distances(self, kin: Kinematics) -> np.ndarray:
-        """Exact distance (m) of every pair at the current state, in pair order (runs every pair's narrow phase)."""
+        """Exact distance (m) of every pair at the current state, in pair order (runs every pair's narrow phase; a
+        cylinder counts as its enclosing capsule)."""
         self._evaluate(kin)
         out = np.zeros(self.n_pairs)
         if self.n_pairs:
-            ids, d, *_ = self._narrow(np.arange(self.n_pairs))
-            out[ids] = d
+            ids, res, _ = self._narrow(np.arange(self.n_pairs))
+            out[ids] = res[:, O_D]
         return out
 
     def pair_reports(self, kin: Kinematics, all_pairs: bool = False) -> list[PairReport]:
@@ -600,14 +568,18 @@ class CollisionDistance(InequalityTerm):
         wb = np.full((P, 3), np.nan)
         n = np.full((P, 3), np.nan)
         fb = np.zeros(P, dtype=bool)
+        free = np.full((P, 2), -1, dtype=int)
         idx = np.arange(P) if all_pairs else ev.narrow_idx
         if idx.size:
-            ids, d_, n_, wa_, wb_, fb_ = self._narrow(idx)
-            d[ids], n[ids], wa[ids], wb[ids], fb[ids] = d_, n_, wa_, wb_, fb_
+            ids, res, fb_ = self._narrow(idx)
+            d[ids], n[ids], fb[ids] = res[:, O_D], res[:, O_N:O_N + 3], fb_
+            wa[ids], wb[ids] = res[:, O_WA:O_WA + 3], res[:, O_WB:O_WB + 3]
+            free[ids] = res[:, O_NFREE:O_NFREE + 2]
         active = np.zeros(P, dtype=bool)
         active[ev.idx] = True
         lb = np.sqrt(self._dsq) - self._bound_sum
-        return [PairReport(a, b, k, float(d[i]), float(lb[i]), wa[i], wb[i], n[i], bool(active[i]), bool(fb[i]))
+        return [PairReport(a, b, k, float(d[i]), float(lb[i]), wa[i], wb[i], n[i], bool(active[i]), bool(fb[i]),
+                           (int(free[i, 0]), int(free[i, 1])))
                 for i, ((a, b), k) in enumerate(zip(self._pair_names, self._kinds))]
 
     def __repr__(self) -> str:
