@@ -46,8 +46,10 @@ API: dict[str, tuple[str, str, list[str]]] = {
     "inequalities": ("Constraints and inequality terms", "",
                      ["taskstack.constraints", "taskstack.inequalities"]),
     "stack": ("Stacks and modes", "Strict hierarchy (1.9) and soft weighting (1.10).",
-              ["taskstack.stack", "taskstack.controller"]),
-    "solvers": ("QP back-ends", "", ["taskstack.solvers", "taskstack.solvers.backends", "taskstack.solvers.soft"]),
+              ["taskstack.stack", "taskstack.stack.levels", "taskstack.stack.task_stack", "taskstack.controller"]),
+    "solvers": ("QP back-ends", "", ["taskstack.solvers", "taskstack.solvers.backends", "taskstack.solvers.certificate"]),
+    "reference": ("Independent reference", "A slow solution of the same stack by other methods, to check the fast one against.",
+                  ["taskstack.reference"]),
     "collision": ("Collision avoidance", "",
                   ["taskstack.collision", "taskstack.collision.shapes", "taskstack.collision.obstacles",
                    "taskstack.collision.geometry", "taskstack.collision.pairs", "taskstack.collision.distance"]),
@@ -58,7 +60,7 @@ API: dict[str, tuple[str, str, list[str]]] = {
     "envs": ("Environments", "The Gymnasium ids, their spaces and keyword arguments.",
              ["envs", "envs.core", "envs.reach", "envs.scenes", "envs.tracking", "envs.world"]),
     "policies": ("Policies", "", ["policies", "policies.scripted", "policies.residual", "policies.sb3",
-                                  "policies.evaluation"]),
+                                  "policies.evaluation", "policies.sweep", "policies.aggregate"]),
 }
 
 extensions = [
