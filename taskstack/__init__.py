@@ -36,6 +36,7 @@ from .exceptions import (
     UnknownPhaseError,
     UnknownRobotError,
     UnknownSolverError,
+    UnknownTaskError,
 )
 from .inequalities import InequalityTerm, JointBounds, PointHalfSpace
 from .kinematics import FrameState, Kinematics, SpatialFrameState

@@ -72,6 +72,12 @@ class UnknownCommandError(UnknownNameError):
     kind = "command"
 
 
+class UnknownTaskError(UnknownNameError):
+    """A task name that a trajectory (or a stack) has no task of."""
+
+    kind = "task"
+
+
 class InvalidParameterError(TaskStackError, ValueError):
     """A parameter (gain, weight, shape, reference) with a bad value or shape."""
 
