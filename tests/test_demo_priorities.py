@@ -1,4 +1,4 @@
-"""Tests of scripts/demo_priorities.py: priority semantics of strict vs soft stacks and a position→pose switch.
+"""Tests of taskstack.reproductions.priorities: strict vs soft priorities and a position→pose switch.
 
 Part 1 (thesis Fig. 1.4): task A (TCP position) and task B (wrist-centre
 position) on the Panda cannot both be achieved — the two points are always
@@ -10,31 +10,44 @@ Part 2 (thesis 3.4.1): the switching controller goes position → pose exactly
 once, at the first step whose measured position error is below ε = 0.01 m,
 and the pose error then converges; the blend keeps q̈ from jumping.
 
-``scripts/`` is not a package, so the script is imported from its file.
+scripts/demo_priorities.py is run once, as a subprocess, and must write
+exactly the library's summary.
 """
 
 from __future__ import annotations
 
 import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 import pytest
-from _support import load_script
 
+import taskstack as ts
+from taskstack.exceptions import InvalidParameterError
+from taskstack.reproductions import priorities as prio
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "scripts" / "demo_priorities.py"
 DURATION = 3.5  # s: long enough for the strict levels to settle and the pose to converge after the switch at ~1.7 s
+DT = 0.01  # s
 
 
+class Result:
+    """The library's runs and summary, as a test sees them."""
 
-
-dp = load_script("demo_priorities.py")
+    def __init__(self, runs: prio.PrioritiesResult):
+        self.setup, self.conflict, self.switching = runs.setup, runs.conflict, runs.switching
+        self.summary = prio.summarize(runs)
 
 
 @pytest.fixture(scope="module")
-def result(tmp_path_factory):
-    out = tmp_path_factory.mktemp("prio")
-    res = dp.main(["--out", str(out), "--duration", str(DURATION), "--no-plots"])
-    res.out = out
-    return res
+def result():
+    return Result(prio.run_all(DURATION, DT))
 
 
 def _final(summary, mode):
@@ -42,28 +55,34 @@ def _final(summary, mode):
     return r["A"], r["B"]
 
 
-# --------------------------------------------------------------------------- CLI and files
-def test_help_exits_cleanly(capsys):
-    with pytest.raises(SystemExit) as exc:
-        dp.parse_args(["--help"])
-    assert exc.value.code == 0
-    assert "--no-plots" in capsys.readouterr().out
-
-
-def test_summary_json_matches_returned_summary(result):
-    on_disk = json.loads((result.out / "summary.json").read_text(encoding="utf-8"))
-    assert on_disk == result.summary
-    assert set(on_disk["conflicting_points"]) == {"strict_A_over_B", "strict_B_over_A", "soft", "soft_equal"}
-    assert not list(result.out.glob("*.png")), "--no-plots must not write figures"
-
-
-def test_figures_are_written(tmp_path):
-    res = dp.main(["--out", str(tmp_path), "--duration", "2.0"])  # 2 s: the switch (~1.7 s) is inside
+# --------------------------------------------------------------------------- script and summary
+def test_script_writes_the_library_summary_and_the_figures(tmp_path, result):
+    pytest.importorskip("matplotlib")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    out = tmp_path / "prio"
+    run = subprocess.run([sys.executable, str(SCRIPT), "--out", str(out), "--duration", str(DURATION), "--dt", str(DT)],
+                         capture_output=True, text=True, timeout=300, env=env, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    assert json.loads((out / "summary.json").read_text(encoding="utf-8")) == result.summary
+    assert "Conflicting point tasks" in run.stdout and "position -> pose" in run.stdout
     for name in ("fig_1_4_errors.png", "position_then_pose.png"):
-        png = tmp_path / name
+        png = out / name
         assert png.is_file() and png.stat().st_size > 10_000, name
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert len(res.summary["position_then_pose"]["events"]) == 1
+
+
+def test_summary_is_plain_json(result):
+    s = result.summary
+    assert json.loads(json.dumps(s, allow_nan=False)) == s
+    assert set(s["conflicting_points"]) == set(prio.MODES) == {"strict_A_over_B", "strict_B_over_A", "soft",
+                                                                "soft_equal"}
+    assert (s["setup"]["duration_s"], s["setup"]["dt_s"]) == (DURATION, DT)
+
+
+def test_unknown_run_name_is_refused(panda):
+    setup = prio.conflict_setup(panda)
+    with pytest.raises(InvalidParameterError, match="unknown run 'strict'.*strict_A_over_B"):
+        prio.run_conflict(panda, setup, "strict", 0.1, DT)
 
 
 # --------------------------------------------------------------------------- part 1
@@ -71,9 +90,19 @@ def test_targets_conflict(result):
     setup = result.setup
     assert setup.gap > 0.05  # m: the conflict is large compared with the tolerances below
     # Each point alone is reachable: its target is the forward kinematics of a configuration within the limits.
-    robot = dp.ts.load_robot(dp.ROBOT)
-    for q in (dp.Q_TARGET_A, dp.Q_TARGET_B):
+    robot = ts.load_robot(prio.ROBOT)
+    for q in (prio.Q_TARGET_A, prio.Q_TARGET_B):
         assert np.all(q > robot.lower_position_limit) and np.all(q < robot.upper_position_limit)
+    # The gap rests on A and B being rigidly rigid_distance apart: check it in random configurations.
+    rng = np.random.default_rng(5)
+    model, data = robot.model, robot.model.createData()
+    fa, fb = robot.frame_id(prio.FRAME_A), robot.frame_id(prio.FRAME_B)
+    for _ in range(20):
+        q = rng.uniform(robot.lower_position_limit, robot.upper_position_limit)
+        pin.framesForwardKinematics(model, data, q)
+        d = np.linalg.norm(data.oMf[fa].translation - data.oMf[fb].translation)
+        assert d == pytest.approx(setup.rigid_distance, abs=1e-9)
+    assert setup.gap == pytest.approx(abs(np.linalg.norm(setup.target_a - setup.target_b) - setup.rigid_distance))
 
 
 def test_strict_a_over_b_achieves_a_and_leaves_b_the_gap(result):
@@ -128,6 +157,30 @@ def test_summary_residuals_are_the_logged_final_errors(result):
 
 
 # --------------------------------------------------------------------------- part 2
+def test_switch_run_errors_are_those_of_forward_kinematics(result, panda):
+    # Independent FK (pinocchio directly) of the logged configurations: the TCP position error, the
+    # 3-point pose error and the orientation angle ‖log3(R_Dᵀ R)‖ of the summary's arrays.
+    sw = result.switching
+    model, data = panda.model, panda.model.createData()
+    fid = panda.frame_id(prio.FRAME_POSE)
+    D = sw.target
+    points = prio.POINT_LENGTH * np.eye(3)  # the pose task's points along the TCP axes (m, TCP frame)
+    for k in range(0, len(sw.traj.t), 37):
+        pin.framesForwardKinematics(model, data, sw.traj.q[k])
+        M = data.oMf[fid]
+        assert sw.position_error[k] == pytest.approx(np.linalg.norm(M.translation - D.translation), abs=1e-12)
+        world = M.translation + points @ M.rotation.T
+        assert sw.pose_error[k] == pytest.approx(np.linalg.norm(world - (D.translation + points @ D.rotation.T)),
+                                                 abs=1e-12)
+        assert sw.orientation_error[k] == pytest.approx(np.linalg.norm(pin.log3(D.rotation.T @ M.rotation)),
+                                                        abs=1e-7)
+    # The target: the initial TCP pose moved by POSE_OFFSET and turned by POSE_RPY about world axes.
+    start = panda.update(prio.Q0).frame(fid)
+    np.testing.assert_allclose(D.translation, start.position + prio.POSE_OFFSET, atol=1e-12)
+    assert math.isclose(np.linalg.norm(pin.log3(D.rotation @ start.rotation.T)),
+                        np.linalg.norm(pin.log3(pin.rpy.rpyToMatrix(*prio.POSE_RPY))), abs_tol=1e-9)
+
+
 def test_switch_fires_once_at_the_first_step_below_epsilon(result):
     sw = result.switching
     traj = sw.traj
@@ -137,9 +190,9 @@ def test_switch_fires_once_at_the_first_step_below_epsilon(result):
     assert (event["from"], event["to"]) == ("position", "pose")
     assert "position" in event["cause"]
     pos_err = np.linalg.norm(traj.tasks[sw.position_task.name].error, axis=1)  # NaN once the task is inactive
-    k = int(np.flatnonzero(pos_err < dp.SWITCH_EPSILON)[0])
+    k = int(np.flatnonzero(pos_err < prio.SWITCH_EPSILON)[0])
     assert event["time_s"] == pytest.approx(traj.t[k], abs=1e-9)
-    assert np.all(pos_err[:k] >= dp.SWITCH_EPSILON)
+    assert np.all(pos_err[:k] >= prio.SWITCH_EPSILON)
     phases = traj.extra["phase"]
     assert phases[:k] == ["position"] * k
     assert phases[k:] == ["pose"] * (len(phases) - k)
@@ -154,7 +207,7 @@ def test_pose_error_converges_after_the_switch(result):
     np.testing.assert_allclose(sw.pose_error[k:], pose_log[k:], atol=1e-9)  # FK error = logged error where active
     final = result.summary["position_then_pose"]["final_error"]
     assert final["pose_m"] < 0.1 * sw.pose_error[k]
-    assert final["position_m"] < dp.SWITCH_EPSILON  # the pose task keeps the position it inherited
+    assert final["position_m"] < prio.SWITCH_EPSILON  # the pose task keeps the position it inherited
     assert result.summary["position_then_pose"]["solver_failures"] == 0
 
 
