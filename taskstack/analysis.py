@@ -209,9 +209,14 @@ def distance_from_chord(path) -> np.ndarray:
 def rotation_angle(R) -> np.ndarray:
     """Angle of rotation matrices (rad), ``θ = ‖log3(R)‖ ∈ [0, π]``; shape (..., 3, 3) → (...).
 
-    ``cos θ = (tr R − 1) / 2``. For the orientation error of a frame B against a
-    target D (both in the world frame A) pass ``R_Dᵀ R_B``: the angle of the SE(3)
-    task's rotational error ``log3(R_Dᵀ R_B)`` (thesis eq. 3.1).
+    From Rodrigues' formula ``R = I + sin θ [u]× + (1 − cos θ) [u]×²``:
+    ``cos θ = (tr R − 1) / 2`` and ``sin θ = ‖(R − Rᵀ)^∨‖ / 2``, so
+    ``θ = atan2(‖(R − Rᵀ)^∨‖ / 2, (tr R − 1) / 2)`` — accurate to rounding over
+    the whole range, where ``arccos`` of the trace alone loses half the digits
+    near 0 and π (an error of 1e-9 rad at θ = 1e-7 rad). For the orientation
+    error of a frame B against a target D (both in the world frame A) pass
+    ``R_Dᵀ R_B``: the angle of the SE(3) task's rotational error
+    ``log3(R_Dᵀ R_B)`` (thesis eq. 3.1).
 
     Args:
         R: Rotation matrices, shape (..., 3, 3): finite, orthonormal and
@@ -230,8 +235,9 @@ def rotation_angle(R) -> np.ndarray:
         idx = tuple(int(i) for i in np.argwhere(bad)[0]) if bad.ndim else ()
         raise InvalidParameterError(f"R{list(idx) if idx else ''} is not a rotation matrix: max |RᵀR − I| = "
                                     f"{np.max(orth):.3g}, |det R − 1| = {np.max(det):.3g} (tolerance {ROTATION_TOLERANCE:g})")
-    c = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
-    return np.arccos(np.clip(c, -1.0, 1.0))
+    cos = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
+    axial = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1)
+    return np.arctan2(np.linalg.norm(axial, axis=-1) / 2.0, cos)
 
 
 def error_norms(traj, task: str) -> np.ndarray:

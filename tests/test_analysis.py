@@ -287,12 +287,16 @@ class TestDistanceFromChord:
 
 # ------------------------------------------------------------- rotation_angle
 class TestRotationAngle:
-    def test_against_rotation_vectors_and_log3(self):
+    @pytest.mark.parametrize("scale", ["uniform", "tiny", "near_pi"])
+    def test_against_rotation_vectors_and_log3(self, scale):
+        # Accurate to rounding over [0, π], also where arccos((tr R − 1)/2) alone would lose half the digits.
         rng = np.random.default_rng(9)
         for _ in range(N_RANDOM):
-            R, theta = random_rotation(rng)
-            assert rotation_angle(R) == pytest.approx(theta, abs=1e-7)
-            assert rotation_angle(R) == pytest.approx(np.linalg.norm(pin.log3(R)), abs=1e-7)
+            angle = {"uniform": None, "tiny": 10.0 ** rng.uniform(-12, -3),
+                     "near_pi": math.pi - 10.0 ** rng.uniform(-9, -3)}[scale]
+            R, theta = random_rotation(rng, angle)
+            assert rotation_angle(R) == pytest.approx(theta, rel=1e-12, abs=1e-15)
+            assert rotation_angle(R) == pytest.approx(np.linalg.norm(pin.log3(R)), rel=1e-12, abs=1e-15)
 
     def test_identity_and_half_turns(self):
         assert rotation_angle(np.eye(3)) == 0.0
@@ -305,14 +309,14 @@ class TestRotationAngle:
         Rs = np.array(Rs).reshape(3, 4, 3, 3)
         got = rotation_angle(Rs)
         assert got.shape == (3, 4)
-        np.testing.assert_allclose(got.ravel(), thetas, atol=1e-7)
+        np.testing.assert_allclose(got.ravel(), thetas, rtol=1e-12)
 
     def test_relative_angle_is_symmetric_and_conjugation_invariant(self):
         rng = np.random.default_rng(11)
         for _ in range(N_RANDOM):
             (A, _), (B, _), (Q, _) = (random_rotation(rng) for _ in range(3))
-            assert rotation_angle(A.T @ B) == pytest.approx(rotation_angle(B.T @ A), abs=1e-7)
-            assert rotation_angle(Q @ A @ Q.T) == pytest.approx(rotation_angle(A), abs=1e-7)
+            assert rotation_angle(A.T @ B) == pytest.approx(rotation_angle(B.T @ A), abs=1e-12)
+            assert rotation_angle(Q @ A @ Q.T) == pytest.approx(rotation_angle(A), abs=1e-12)
 
     @pytest.mark.parametrize("R, match", [
         (2.0 * np.eye(3), "not a rotation"),
