@@ -142,6 +142,11 @@ GAZE_WEIGHT = 1.0
 COLLISION_PENALTY = 100.0
 #: Weight of the posture task inside the last level (relative to that level's task).
 POSTURE_WEIGHT = 1e-6
+#: Regularization ε of the env's stacks, relative to each level's scale (taskstack.TaskStack). Above the library's
+#: 1e-6: the last level's gaze rows have a scale of ~0.17, and with less damping of their nearly singular
+#: directions the UR5's wrist wound up chasing an unreachable gaze target (1 of 5 test scenes, seeds 0–4;
+#: 4e-5 and up settle it).
+STACK_EPSILON = 5e-5
 #: Smallest robot–obstacle distance (m) at the start configuration (scenes closer are redrawn).
 START_CLEARANCE = 0.08
 #: Joint acceleration limit (rad/s²) of the joint bounds (URDFs carry none; taskstack's default).
@@ -151,6 +156,10 @@ FLOOR_SEARCH = 0.01
 #: Safety and influence distances (m) of the avoidance term (DESIGN.md 2.6).
 SAFETY_DISTANCE = 0.05
 INFLUENCE_DISTANCE = 0.15
+#: Safety and influence distances (m) of the floor term: the links' capsules (which enclose their meshes) keep
+#: off the floor plane z = 0 of the world.
+FLOOR_SAFETY_DISTANCE = 0.005
+FLOOR_INFLUENCE_DISTANCE = 0.10
 
 PHASES = {
     "reach": ("reach",),
@@ -239,6 +248,19 @@ def _check_solver(solver):
     if solver not in choices:
         raise ts.UnknownSolverError(solver, choices)
     return solver
+
+
+def floor_links(robot) -> list[str]:
+    """The links of ``robot`` whose capsules keep off the floor: those with a collision shape whose parent joint
+    is the third or later. The base and the first link turn about the vertical at a fixed height; the second
+    (the upper arm) hangs from the shoulder at the base's height, its capsule within millimetres of the floor
+    when horizontal (the UR5's fitted capsule: 2 mm), and its lowest point is then its elbow end, which the
+    next link's capsule covers."""
+    from taskstack.collision import robot_collision_model
+
+    model = robot.model
+    return [link for link in robot_collision_model(robot).link_names
+            if model.frames[model.getFrameId(link)].parentJoint >= 3]
 
 
 def _check_choice(name: str, value, choices) -> None:
@@ -363,6 +385,15 @@ class TaskStackEnv(gym.Env):
                                            influence_distance=INFLUENCE_DISTANCE, name="avoid")
             # Robot–obstacle distances for info and the collision flag (the avoidance term's own pairs).
             self.meter = self.avoid
+        # The floor is an obstacle of every stack, above every task: the links that can move towards it (those
+        # past the first joint, which turns about the vertical) keep their capsules off it.
+        floor = Obstacle.box([4.0, 4.0, 0.2], pin.SE3(np.eye(3), np.array([0.0, 0.0, -0.1])), name="floor")
+        # Every witness branch of a pair gets its row (witness_gap = d_influence): a link swinging down about
+        # its proximal joint brings its far end in fast while the near end sets the distance.
+        self.floor_guard = CollisionDistance(robot, [floor], links=floor_links(robot), self_collision=False,
+                                             witness_gap=FLOOR_INFLUENCE_DISTANCE,
+                                             safety_distance=FLOOR_SAFETY_DISTANCE,
+                                             influence_distance=FLOOR_INFLUENCE_DISTANCE, name="floor")
         key = "avoid" if sc.avoid else ("reach_gaze" if sc.gaze else "reach")
         self.phases = PHASES[key]
         terms = {"reach": self.reach, "gaze": self.gaze, "avoid": self.avoid}
@@ -385,9 +416,13 @@ class TaskStackEnv(gym.Env):
             last = names[-1]
             levels.append(ts.Level([terms[last], self.posture], weights=[1.0, POSTURE_WEIGHT], name=last)
                           if last != "avoid" else ts.Level([self.posture], inequalities=[terms[last]], name=last))
+            if names[0] == "avoid":  # the floor joins the avoidance level; otherwise it gets a level above all
+                levels[0] = ts.Level(inequalities=[self.avoid, self.floor_guard], name="avoid")
+            else:
+                levels.insert(0, ts.Level(inequalities=[self.floor_guard], name="floor"))
             weights = [10.0 ** -k for k in range(len(levels))]
             stacks[phase] = ts.TaskStack(robot, levels, hard=hard, mode=self.mode, level_weights=weights,
-                                         solver=self.solver)
+                                         solver=self.solver, epsilon=STACK_EPSILON)
         self.stacks = stacks
         if self.action_mode == "joint":
             # Targets stay 0.05 rad inside the URDF limits: the PD's overshoot must not reach them.
