@@ -13,7 +13,13 @@ Quick start::
     traj = ts.simulate(ctrl, q0=robot.neutral() + 0.5, duration=4.0)
 """
 
-from .collision import (
+__version__ = "0.1.0"
+
+from ._kernel_cache import install as _install_kernel_cache
+
+_install_kernel_cache(__version__)  # before any kernel module is imported: kernels compile once per machine
+
+from .collision import (  # noqa: E402
     CollisionDistance,
     Obstacle,
     PairReport,
@@ -77,8 +83,6 @@ from .tasks import (
     spatial_acceleration,
     spatial_twist,
 )
-
-__version__ = "0.1.0"
 
 __all__ = [name for name in dir() if not name.startswith("_")]
 

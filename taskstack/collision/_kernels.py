@@ -90,7 +90,13 @@ _TINY = 1e-300
 _CONTACT = 1e-9  # core separation (m) below which the normal cannot be read from the closest points
 
 
-# Small helpers are inlined at numba's IR level (a little faster than leaving it to LLVM, a little slower to compile).
+# Sides of a pair as int64 values, not literals: a literal 0 or 1 argument makes numba type the callee once per
+# literal as well.
+_A_SIDE = np.int64(0)
+_B_SIDE = np.int64(1)
+
+# The 3-vector helpers are inlined at numba's IR level (a little faster than leaving it to LLVM). The larger steps are
+# not: inlined at the IR level into the evaluation's several call sites they made its compilation take ~3 minutes.
 _INLINE = dict(cache=True, nogil=True, inline="always")
 
 
@@ -197,7 +203,7 @@ def _axis(Rt, bx, k):
     return Rt[bx, k, 0], Rt[bx, k, 1], Rt[bx, k, 2]
 
 
-@njit(**_INLINE)
+@njit(cache=True, nogil=True)
 def _segment_box(c, u, bc, Rt, bx, h, work):
     """Closest points of the segment ``c + σ u`` (σ ∈ [−1, 1]) and box ``bx`` (centre ``bc``, world → box
     rotation ``Rt[bx]``, half extents ``h``): ``(p, q, σ, x)`` with ``p`` on the segment and ``q`` on the box
@@ -259,7 +265,7 @@ def _segment_box(c, u, bc, Rt, bx, h, work):
     return _axpy(sig, u, c), q, sig, x
 
 
-@njit(**_INLINE)
+@njit(cache=True, nogil=True)
 def _line_line(p0, u, q0, w):
     """Closest points ``(p0 + σ u, q0 + τ w)`` of two non-parallel lines (world, m)."""
     r = _sub(p0, q0)
@@ -271,7 +277,7 @@ def _line_line(p0, u, q0, w):
     return _axpy(sig, u, p0), _axpy(tau, w, q0)
 
 
-@njit(**_INLINE)
+@njit(cache=True, nogil=True)
 def _segment_box_sat(c, u, bc, Rt, bx, h):
     """Signed distance of the segment ``c + σ u`` (σ ∈ [−1, 1]) and box ``bx`` when they meet (≤ 0, m): the
     separating axis theorem over the box's face normals ``b_k`` and the edge axes ``b_k × u``.
@@ -318,7 +324,7 @@ def _segment_box_sat(c, u, bc, Rt, bx, h):
     return best, best_n, s, b, kind
 
 
-@njit(**_INLINE)
+@njit(cache=True, nogil=True)
 def _box_box_sat(A, B, Rt, ha, hb, ca, cb):
     """Signed distance of two overlapping boxes (≤ 0, m) by the separating axis theorem over the 15 axes
     (3 + 3 face normals, 9 edge cross products): exact for overlapping boxes, as in
@@ -370,7 +376,7 @@ def _box_box_sat(A, B, Rt, ha, hb, ca, cb):
 
 
 # ------------------------------------------------------- narrow-phase results (columns O_*)
-@njit(**_INLINE)
+@njit(cache=True, nogil=True)
 def _put_pair(out, r, d, n, wa, wb):
     out[r, O_D] = d
     for k in range(3):
@@ -379,7 +385,7 @@ def _put_pair(out, r, d, n, wa, wb):
         out[r, O_WB + k] = wb[k]
 
 
-@njit(**_INLINE)
+@njit(cache=True, nogil=True)
 def _put_dir(out, r, side, j, t, kappa):
     """Free direction ``j`` (0, 1) of side ``side`` (0: a, 1: b): a material direction of that side's body."""
     slot = 2 * side + j
@@ -388,7 +394,7 @@ def _put_dir(out, r, side, j, t, kappa):
     out[r, O_KAPPA + slot] = kappa
 
 
-@njit(**_INLINE)
+@njit(cache=True, nogil=True)
 def _put_segment(out, r, side, u, sig):
     """The segment parameter of ``side`` is free (direction u) when σ is inside (−1, 1) and u ≠ 0."""
     if abs(sig) < 1.0 and _dot(u, u) > 0.0:
@@ -398,7 +404,7 @@ def _put_segment(out, r, side, u, sig):
         out[r, O_NFREE + side] = 0.0
 
 
-@njit(**_INLINE)
+@njit(cache=True, nogil=True)
 def _put_box_point(out, r, side, Rt, bx, x, h):
     """The box axes along which the box's closest point is free (``|x_k| < h_k``: a face gives two, an edge
     one, a vertex none; ``x``: the other side's closest point in box coordinates)."""
@@ -410,7 +416,7 @@ def _put_box_point(out, r, side, Rt, bx, x, h):
     out[r, O_NFREE + side] = cnt
 
 
-@njit(**_INLINE)
+@njit(cache=True, nogil=True)
 def _put_face(out, r, side, Rt, bx, k):
     """Box ``bx``'s face normal to axis k: free along the other two axes."""
     _put_dir(out, r, side, 0, _axis(Rt, bx, (k + 1) % 3), 0.0)
@@ -419,7 +425,7 @@ def _put_face(out, r, side, Rt, bx, k):
 
 
 # ---------------------------------------------------------------- narrow phase per method
-@njit(**_INLINE)
+@njit(cache=True, nogil=True)
 def _segments_pair(p, I, K, CU, prev, out, r):
     """Sphere/capsule pair: closest points of the core segments (Ericson 5.1.9); ``S_FALLBACK`` when the
     cores meet (the normal from :func:`contact_normal`, the distance stays exact, no second-order term)."""
@@ -439,8 +445,8 @@ def _segments_pair(p, I, K, CU, prev, out, r):
     if norm > _CONTACT:
         n = _scale(1.0 / norm, delta)
         status = S_OK
-        _put_segment(out, r, 0, ua, sig)
-        _put_segment(out, r, 1, ub, tau)
+        _put_segment(out, r, _A_SIDE, ua, sig)
+        _put_segment(out, r, _B_SIDE, ub, tau)
     else:
         n = contact_normal(p, I, CU, prev)
         status = S_FALLBACK
@@ -450,7 +456,7 @@ def _segments_pair(p, I, K, CU, prev, out, r):
     return status
 
 
-@njit(**_INLINE)
+@njit(cache=True, nogil=True)
 def _segment_box_pair(p, I, K, CU, Rt, out, r, work):
     """Sphere/capsule–box pair: :func:`_segment_box`, or :func:`_segment_box_sat` when the core meets the box."""
     s, bx = I[p, I_SEG], I[p, I_BOX]
@@ -484,7 +490,7 @@ def _segment_box_pair(p, I, K, CU, Rt, out, r, work):
     return S_OK
 
 
-@njit(**_INLINE)
+@njit(cache=True, nogil=True)
 def _box_box_pair(p, I, K, CU, Rt, out, r, work):
     """Box–box pair: the smallest of the 24 edge–box distances (12 edges of each box against the other:
     the closest points of two separated boxes are a vertex or an edge point of one of them), or
@@ -525,11 +531,11 @@ def _box_box_pair(p, I, K, CU, Rt, out, r, work):
         return S_OK
     sd, n, wa, wb, kind = _box_box_sat(A, B, Rt, ha, hb, _vec(CU, A, 0), _vec(CU, B, 0))
     if kind < 3:
-        _put_face(out, r, 0, Rt, A, kind)
+        _put_face(out, r, _A_SIDE, Rt, A, kind)
         out[r, O_NFREE + 1] = 0.0
     elif kind < 6:
         out[r, O_NFREE] = 0.0
-        _put_face(out, r, 1, Rt, B, kind - 3)
+        _put_face(out, r, _B_SIDE, Rt, B, kind - 3)
     else:
         _put_dir(out, r, 0, 0, _axis(Rt, A, (kind - 6) // 3), 0.0)
         _put_dir(out, r, 1, 0, _axis(Rt, B, (kind - 6) % 3), 0.0)
@@ -539,7 +545,7 @@ def _box_box_pair(p, I, K, CU, Rt, out, r, work):
     return S_OK
 
 
-@njit(**_INLINE)
+@njit(cache=True, nogil=True)
 def _narrow_pair(p, I, K, CU, Rt, prev, out, r, work):
     """Closed-form narrow phase of pair ``p``: writes ``(d, n, w_a, w_b)`` and the closest features to
     ``out[r]`` (``N_OUT`` columns) and returns the pair's status (``work``: scratch, ≥ 18).
@@ -585,7 +591,7 @@ def remember_normals(prev, ids, n):
 
 
 # ---------------------------------------------------------------- the other witnesses of a pair
-@njit(**_INLINE)
+@njit(cache=True, nogil=True)
 def _closest_segments(ca, ua, cb, ub):
     """``(σ, τ, p_a, p_b)``: closest points of the segments ``ca + σ ua`` and ``cb + τ ub`` (σ, τ ∈ [−1, 1];
     Ericson 5.1.9, as in :func:`_segments_pair`; a zero half axis is a point)."""
@@ -598,7 +604,7 @@ def _closest_segments(ca, ua, cb, ub):
     return sig, tau, _axpy(sig, ua, ca), _axpy(tau, ub, cb)
 
 
-@njit(**_INLINE)
+@njit(cache=True, nogil=True)
 def _is_new(buf, k, k0, main, r):
     """True if the witness points of ``buf[k]`` differ (by more than 1e-7 m) from the pair's closest points
     ``main[r]`` and from the witnesses ``buf[k0:k]`` already kept for the pair."""
@@ -611,7 +617,7 @@ def _is_new(buf, k, k0, main, r):
     return True
 
 
-@njit(**_INLINE)
+@njit(cache=True, nogil=True)
 def _put_oriented(buf, k, dist, n, ps, pb, rho, seg_side):
     """A segment–box result ``n`` (from the box to the segment), the core point ``ps`` and box point ``pb``,
     written with the pair's orientation (n from body b to body a)."""
@@ -622,7 +628,7 @@ def _put_oriented(buf, k, dist, n, ps, pb, rho, seg_side):
         _put_pair(buf, k, dist, _scale(-1.0, n), pb, w_s)
 
 
-@njit(**_INLINE)
+@njit(cache=True, nogil=True)
 def _segment_box_witnesses(p, I, K, CU, Rt, main, r, limit, buf, k, work):
     """Sphere/capsule–box pair: the segment's two ends against the box and the segment against the 12 edges."""
     s, bx = I[p, I_SEG], I[p, I_BOX]
@@ -660,7 +666,7 @@ def _segment_box_witnesses(p, I, K, CU, Rt, main, r, limit, buf, k, work):
     return k
 
 
-@njit(**_INLINE)
+@njit(cache=True, nogil=True)
 def _box_box_witnesses(p, I, K, CU, Rt, main, r, limit, buf, k, work):
     """Box–box pair: each of the 24 edge–box distances (the edges of each box against the other box)."""
     A, B = I[p, I_A], I[p, I_B]
@@ -688,7 +694,7 @@ def _box_box_witnesses(p, I, K, CU, Rt, main, r, limit, buf, k, work):
     return k
 
 
-@njit(**_INLINE)
+@njit(cache=True, nogil=True)
 def _segments_witnesses(p, I, K, CU, main, r, limit, buf, k):
     """Sphere/capsule pair: each end of each core segment against the other core."""
     a, b = I[p, I_A], I[p, I_B]
@@ -716,7 +722,7 @@ def _segments_witnesses(p, I, K, CU, main, r, limit, buf, k):
     return k
 
 
-@njit(**_INLINE)
+@njit(cache=True, nogil=True)
 def _witnesses(p, I, K, CU, Rt, main, r, limit, buf, k, work):
     """The other local witnesses of pair ``p`` closer than ``limit`` (m), appended to ``buf`` from row ``k``;
     returns the next free row.
@@ -745,7 +751,7 @@ def _witnesses(p, I, K, CU, Rt, main, r, limit, buf, k, work):
 
 
 # ---------------------------------------------------------------- rows
-@njit(**_INLINE)
+@njit(cache=True, nogil=True)
 def _side(n, P, t, T):
     """``(s, nᵀ a_p)`` of one side: ``s = [n; p × n]`` (the second half as a tuple) and
     ``sᵀ A + v_sᵀ (n × ω) + (ω·n)(ω·p) − |ω|² (n·p)`` with slot ``t``'s twist and drift in ``T``."""
@@ -759,7 +765,7 @@ def _side(n, P, t, T):
     return x, acc
 
 
-@njit(**_INLINE)
+@njit(cache=True, nogil=True)
 def second_order(delta, n, dd, out, m, om_a, om_b, work):
     """The part of d̈ that the drift of the fixed closest points misses (m/s²): ``c = |Δ̇⊥|²/δ − gᵀ H⁻¹ g``.
 
@@ -972,7 +978,7 @@ def evaluate(H, core_local, Rt_local, robot_slot, CU, Rt, I, K, broad_sq, prev,
     n_max = n_rows * (1 + MAX_WITNESSES) if gap > 0.0 else n_rows
     sel = np.empty((n_max, N_OUT))
     ids = np.empty(n_max, dtype=np.intp)
-    k = 0
+    k = np.int64(0)  # not a literal 0 (numba would type _witnesses for Literal[int](0) as well)
     for r in range(m):
         if narrow[r, O_D] < influence:
             ids[k] = cand[r]

@@ -138,52 +138,6 @@ def _split(Q, R, na, gq, r, z):
 
 
 @njit(cache=True, nogil=True)
-def _farkas_holds(C, src, sgn, bnd, scl, active, na, r, q):
-    """Verify in x the Farkas vector of a dependent row q: ``y_q = 1/scl_q``, ``y_a = −r_a/scl_a`` on the
-    active rows (all ≥ 0) must give ``Σ y_k a_k ≈ 0`` and ``Σ y_k b_k > 0`` (then no x satisfies the rows),
-    both relative to the magnitudes of their terms."""
-    n = C.shape[1]
-    v = np.zeros(n)
-    vmag = 0.0
-    beta = 0.0
-    bmag = 0.0
-    for t in range(na + 1):
-        if t < na:
-            k = active[t]
-            y = max(-r[t], 0.0) / scl[k]  # r_a ≤ 1e-14 here (no blocking row): a positive r_a is rounding
-        else:
-            k = q
-            y = 1.0 / scl[q]
-        rmax = 0.0
-        for j in range(n):
-            a = sgn[k] * C[src[k], j]
-            v[j] += y * a
-            rmax = max(rmax, abs(a))
-        vmag += y * rmax
-        beta += y * bnd[k]
-        bmag += abs(y * bnd[k])
-    vmax = 0.0
-    for j in range(n):
-        vmax = max(vmax, abs(v[j]))
-    return vmax <= 1e-9 * vmag and beta > CERTIFICATE_GAP * bmag
-
-
-@njit(cache=True, nogil=True)
-def _active_gram(G, active, na, K):
-    """K[:na, :na] = G_A G_Aᵀ for the active rows ``active[:na]`` of G."""
-    n = G.shape[1]
-    for a in range(na):
-        ga = active[a]
-        for b in range(a, na):
-            gb = active[b]
-            s = 0.0
-            for j in range(n):
-                s += G[ga, j] * G[gb, j]
-            K[a, b] = s
-            K[b, a] = s
-
-
-@njit(cache=True, nogil=True)
 def dual_active_set(L, x0, C, lower, upper, big, max_iter):
     """Strictly convex QP ``min ½(x − x₀)ᵀ L Lᵀ (x − x₀) s.t. lower ≤ C x ≤ upper`` by a dual active set.
 
@@ -272,7 +226,7 @@ def dual_active_set(L, x0, C, lower, upper, big, max_iter):
     active = np.zeros(n, dtype=np.int64)  # at most n linearly independent active rows
     is_active = np.zeros(p, dtype=np.bool_)
     ignored = np.zeros(p, dtype=np.bool_)  # dependent rows "violated" only by rounding
-    na = 0
+    na = np.int64(0)  # not a literal 0: numba would type the calls below once for Literal[int](0) too
     r = np.zeros(n)
     z = np.zeros(n)
     Q = np.eye(n)

@@ -2,10 +2,10 @@
 
 This is the one implementation of a level's step, for both modes (the soft
 mode, eq. 1.10, is one level holding every task) and for every QP back-end:
-:func:`run_levels` runs level after level with the compiled dual active set
+:func:`run` runs level after level with the compiled dual active set
 until a level needs another method; the caller gets that level's QP from
 :func:`level_qp`, solves it with its back-end and hands the answer to
-:func:`finish_level`, then resumes :func:`run_levels` below it.
+:func:`finish_level`, then resumes :func:`run` below it.
 
 **A level's QP, normalized.** Level k has weighted task rows ``M`` (m, nv)
 with targets ``r`` and one-sided inequality rows ``G x ≤ h`` (ms rows); the
@@ -70,10 +70,9 @@ _CONSTANT_ROW = 1e-12  # ‖C_i Z‖∞ / ‖C_i‖∞ at or below which a row n
 HARD = 0   # the level's own rows as hard rows (or no own rows)
 SLACK = 1  # the level's own rows with slack
 
-# Per-level outcome codes of run_levels / finish_level.
+# Per-level outcome codes of run / finish_level.
 DONE = 0          # solved and applied
 SKIPPED = 1       # non-finite rows: skipped
-NEEDS_QP = 2      # (run_levels) stopped here: the caller solves the stage's QP
 # Method codes.
 M_NONE = 0        # no QP: nothing left to move
 M_CLOSED = 1      # the unconstrained minimizer holds every row
@@ -111,7 +110,7 @@ class HardRows(NamedTuple):
 
 class Settings(NamedTuple):
     """Numerical settings of a solve: ε (relative), the rank tolerance (relative), the infinite bound,
-    the compiled solver's iteration cap, and whether run_levels may use the compiled solver."""
+    the compiled solver's iteration cap, and whether run may use the compiled solver."""
 
     eps: float
     rank_tol: float
@@ -487,74 +486,6 @@ def finish_level(tasks, own, hard, state, k, stage, y, duals, lock, method, sett
     return True, _apply(lv, MZ, own, state, k, stage, y, lock, settings, report)
 
 
-@njit(cache=True, nogil=True)
-def run_levels(tasks, own, hard, state, finite, entry, locks, k_from, stage_from, settings, report):
-    """Levels ``k_from, …`` (level ``k_from`` from stage ``stage_from``), each posed, solved by the compiled
-    dual active set (if ``settings.compiled``), certified and applied, until one needs another method.
-
-    Args:
-        tasks, own, hard: The problem (:class:`TaskRows`, :class:`OwnRows`, :class:`HardRows`).
-        state: :class:`State` after the levels above ``k_from``.
-        finite: Per level, False if its rows hold a NaN/inf (the level is skipped).
-        entry: Per level, the stage it starts from (:data:`HARD` or :data:`SLACK`).
-        locks: Per level, whether its rows lock the directions they use (False for the last level).
-        settings: :class:`Settings`.
-        report: :class:`Report`, filled in for every level handled.
-
-    Returns:
-        ``(k, stage, state)``: the first level not finished and the stage whose QP it needs (``k`` = K if
-        every level is done), and the state the levels before it left.
-    """
-    K = tasks.starts.shape[0]
-    stage = stage_from
-    k = k_from
-    while k < K:
-        nz = state.Z.shape[1]
-        report.free[k] = nz
-        if not finite[k]:
-            report.code[k] = SKIPPED
-            k += 1
-            stage = entry[k] if k < K else HARD
-            continue
-        if nz == 0:
-            report.code[k] = DONE
-            report.method[k] = M_NONE
-            state = _no_freedom(own, state, k, report)
-            k += 1
-            stage = entry[k] if k < K else HARD
-            continue
-        lv = _level(tasks, own, k)
-        MZ, F, f = _objective(lv.M, lv.r, state, settings.eps, lv.mu)
-        sq = _pose_stage(F, f, hard, lv.G, lv.h, lv.c, state, stage, settings.big)
-        if not sq.ok:
-            return k, stage, state
-        ms = lv.G.shape[0]
-        if not sq.feasible:
-            if stage == HARD and ms > 0:
-                stage = SLACK  # a constant own row cannot hold: the slack QP decides
-                continue
-            return k, stage, state
-        if _holds(sq.rows, sq.lo, sq.hi, sq.y0) and certified(sq, sq.y0, np.zeros(sq.rows.shape[0]), settings.big):
-            y = sq.y0
-            report.method[k] = M_CLOSED
-        else:
-            if not settings.compiled:
-                return k, stage, state
-            status, y, duals, _ = dual_active_set(sq.L, sq.y0, sq.rows, sq.lo, sq.hi, settings.big,
-                                                  settings.max_iter)
-            if status == QP_INFEASIBLE and stage == HARD and ms > 0:
-                stage = SLACK  # certified: the own rows cannot hold as hard rows
-                continue
-            if status != QP_OPTIMAL or not certified(sq, y, duals, settings.big):
-                return k, stage, state
-            report.method[k] = M_COMPILED
-        report.code[k] = DONE
-        state = _apply(lv, MZ, own, state, k, stage, y, locks[k], settings, report)
-        k += 1
-        stage = entry[k] if k < K else HARD
-    return K, HARD, state
-
-
 # ----------------------------------------------------------------------------- row bookkeeping of a step
 @njit(cache=True, nogil=True)
 def one_sided_rows(C, lower, upper, big):
@@ -658,9 +589,12 @@ def project_onto_box(x, lower, upper, n_box):
 def run(B, r, G, h, w, C, lower, upper, layout, eps, rank_tol, big, max_iter, compiled,
         x_hat, Z, LG, Lh, widen, k_from, stage_from, report, slack, box_lower, box_upper, n_box, RB, Rr, level_rows,
         squared):
-    """:func:`run_levels` called with flat arrays (numba types a namedtuple argument field by field on every
-    call, about twice the cost of the same arrays passed flat), then, once every level is done, the
-    projection onto the box rows and each level's squared residual.
+    """Levels ``k_from, …`` (level ``k_from`` from stage ``stage_from``), each posed, solved by the compiled
+    dual active set (if ``compiled``), certified and applied, until one needs another method; then, once every
+    level is done, the projection onto the box rows and each level's squared residual.
+
+    The arguments are flat arrays (numba types a namedtuple argument field by field on every call, about
+    twice the cost of the same arrays passed flat); the structures are built here.
 
     Args:
         B, r: Every level's weighted task rows and targets (:class:`TaskRows` without the bounds).
@@ -679,8 +613,9 @@ def run(B, r, G, h, w, C, lower, upper, layout, eps, rank_tol, big, max_iter, co
         squared: (K',) written: ``‖RB_k q̈ − Rr_k‖²`` per reported level at the projected q̈ (once done).
 
     Returns:
-        ``(k, stage, x_hat, Z, LG, Lh, widen, x, violation, rounding)``: as :func:`run_levels` returns them,
-        and, if ``k`` = K, the projected q̈ with :func:`project_onto_box`'s violation and rounding flag.
+        ``(k, stage, x_hat, Z, LG, Lh, widen, x, violation, rounding)``: the first level not finished and the
+        stage whose QP it needs (``k`` = K if every level is done), the state the levels before it left, and,
+        if ``k`` = K, the projected q̈ with :func:`project_onto_box`'s violation and rounding flag.
     """
     tasks = TaskRows(B, r, layout[:, L_TASK_START].copy(), layout[:, L_TASK_STOP].copy())
     own = OwnRows(G, h, w, layout[:, L_OWN_START].copy(), layout[:, L_OWN_STOP].copy())
@@ -688,8 +623,58 @@ def run(B, r, G, h, w, C, lower, upper, layout, eps, rank_tol, big, max_iter, co
     state = State(x_hat, Z, LG, Lh, widen)
     settings = Settings(eps, rank_tol, big, max_iter, compiled)
     rep = Report(report[0], report[1], report[2], slack)
-    k, stage, s = run_levels(tasks, own, hard, state, layout[:, L_FINITE] != 0, layout[:, L_ENTRY].copy(),
-                             layout[:, L_LOCK] != 0, k_from, stage_from, settings, rep)
+    finite = layout[:, L_FINITE] != 0
+    entry = layout[:, L_ENTRY].copy()
+    locks = layout[:, L_LOCK] != 0
+    report = rep
+    K = tasks.starts.shape[0]
+    stage = stage_from
+    k = k_from
+    while k < K:
+        nz = state.Z.shape[1]
+        report.free[k] = nz
+        if not finite[k]:
+            report.code[k] = SKIPPED
+            k += 1
+            stage = entry[k] if k < K else HARD
+            continue
+        if nz == 0:
+            report.code[k] = DONE
+            report.method[k] = M_NONE
+            state = _no_freedom(own, state, k, report)
+            k += 1
+            stage = entry[k] if k < K else HARD
+            continue
+        lv = _level(tasks, own, k)
+        MZ, F, f = _objective(lv.M, lv.r, state, settings.eps, lv.mu)
+        sq = _pose_stage(F, f, hard, lv.G, lv.h, lv.c, state, stage, settings.big)
+        if not sq.ok:
+            break
+        ms = lv.G.shape[0]
+        if not sq.feasible:
+            if stage == HARD and ms > 0:
+                stage = SLACK  # a constant own row cannot hold: the slack QP decides
+                continue
+            break
+        if _holds(sq.rows, sq.lo, sq.hi, sq.y0) and certified(sq, sq.y0, np.zeros(sq.rows.shape[0]), settings.big):
+            y = sq.y0
+            report.method[k] = M_CLOSED
+        else:
+            if not settings.compiled:
+                break
+            status, y, duals, _ = dual_active_set(sq.L, sq.y0, sq.rows, sq.lo, sq.hi, settings.big,
+                                                  settings.max_iter)
+            if status == QP_INFEASIBLE and stage == HARD and ms > 0:
+                stage = SLACK  # certified: the own rows cannot hold as hard rows
+                continue
+            if status != QP_OPTIMAL or not certified(sq, y, duals, settings.big):
+                break
+            report.method[k] = M_COMPILED
+        report.code[k] = DONE
+        state = _apply(lv, MZ, own, state, k, stage, y, locks[k], settings, report)
+        k += 1
+        stage = entry[k] if k < K else HARD
+    s = state
     if k < layout.shape[0]:
         return k, stage, s.x_hat, s.Z, s.LG, s.Lh, s.widen, s.x_hat, 0.0, True
     x, violation, rounding = project_onto_box(s.x_hat, box_lower, box_upper, n_box)

@@ -1,0 +1,72 @@
+"""One compiled-kernel cache for every install of the same taskstack: kernels compile once per machine.
+
+numba caches a compiled function next to its source (``__pycache__``) or, where that is not writable, in a
+directory named after the source's absolute path. Either way a second install — a non-editable one,
+another virtual environment, a reinstall with another extra — pays the compilation again (about a minute
+on a 2-core machine). :class:`SharedKernelCacheLocator` files taskstack's kernels under the package's
+version and the module's path *inside the package* instead::
+
+    $TASKSTACK_CACHE_DIR (default ~/.cache/taskstack)/kernels/<version>/<module path>/
+
+numba still checks each entry against the source file's content (its index stores a SHA-256 of the file),
+so an edited file recompiles and nothing stale is ever loaded. The locator is installed by
+``import taskstack`` before any kernel module is imported; a ``NUMBA_CACHE_DIR`` set by the user takes
+precedence, and where the shared directory is not writable numba's own locators take over.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from numba.core import caching
+
+_PACKAGE_ROOT = Path(__file__).resolve().parent
+
+
+def cache_root() -> Path:
+    """The shared cache's root: ``$TASKSTACK_CACHE_DIR``, else ``$XDG_CACHE_HOME/taskstack`` or ``~/.cache/taskstack``."""
+    explicit = os.environ.get("TASKSTACK_CACHE_DIR")
+    if explicit:
+        return Path(explicit).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "taskstack"
+
+
+def kernel_cache_dir(version: str) -> Path:
+    """Where the kernels of taskstack ``version`` are cached."""
+    return cache_root() / "kernels" / version
+
+
+class SharedKernelCacheLocator(caching._SourceFileBackedLocatorMixin, caching._CacheLocator):
+    """numba cache locator for taskstack's own modules: one directory per version and module, whatever the
+    install's location (module docstring)."""
+
+    version = "unknown"
+
+    def __init__(self, py_func, py_file):
+        self._py_file = py_file
+        self._lineno = py_func.__code__.co_firstlineno
+        relative = Path(py_file).resolve().relative_to(_PACKAGE_ROOT).with_suffix("")
+        self._cache_path = str(kernel_cache_dir(self.version) / "_".join(relative.parts))
+
+    def get_cache_path(self) -> str:
+        return self._cache_path
+
+    @classmethod
+    def from_function(cls, py_func, py_file):
+        try:
+            Path(py_file).resolve().relative_to(_PACKAGE_ROOT)
+        except (ValueError, OSError):
+            return None  # not a taskstack module: numba's own locators decide
+        return super().from_function(py_func, py_file)
+
+
+def install(version: str) -> None:
+    """Put :class:`SharedKernelCacheLocator` first in numba's locator list (after a user's ``NUMBA_CACHE_DIR``)."""
+    SharedKernelCacheLocator.version = version
+    classes = caching.CacheImpl._locator_classes
+    if SharedKernelCacheLocator in classes:
+        return
+    position = 1 if classes and classes[0] is caching.UserProvidedCacheLocator else 0
+    classes.insert(position, SharedKernelCacheLocator)
