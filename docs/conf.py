@@ -61,9 +61,9 @@ API: dict[str, tuple[str, str, list[str]]] = {
                   "taskstack.reproductions.priorities"]),
     "exceptions": ("Exceptions", "", ["taskstack.exceptions"]),
     "envs": ("Environments", "The Gymnasium ids, their spaces and keyword arguments.",
-             ["envs", "envs.core", "envs.reach", "envs.scenes", "envs.tracking", "envs.world"]),
-    "policies": ("Policies", "", ["policies", "policies.scripted", "policies.residual", "policies.sb3",
-                                  "policies.evaluation", "policies.sweep", "policies.aggregate"]),
+             ["taskstack.envs", "taskstack.envs.core", "taskstack.envs.reach", "taskstack.envs.scenes", "taskstack.envs.tracking", "taskstack.envs.world"]),
+    "policies": ("Policies", "", ["taskstack.policies", "taskstack.policies.scripted", "taskstack.policies.residual", "taskstack.policies.sb3",
+                                  "taskstack.policies.evaluation", "taskstack.policies.sweep", "taskstack.policies.aggregate"]),
 }
 
 extensions = [
@@ -85,7 +85,7 @@ def _absent(module: str) -> bool:
     return False
 
 
-#: Optional dependencies of documented modules (policies.sb3 needs Stable-Baselines3 and torch, the
+#: Optional dependencies of documented modules (taskstack.policies.sb3 needs Stable-Baselines3 and torch, the
 #: [rl] extra): mocked when absent, so that the [docs] extra alone builds the reference.
 autodoc_mock_imports = [m for m in ("torch", "stable_baselines3") if _absent(m)]
 

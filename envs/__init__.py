@@ -1,18 +1,18 @@
 """Gymnasium environments stepped in PyBullet on top of taskstack (the environment issue).
 
-* :mod:`envs.world` — the thin PyBullet wrapper (robot from the same URDF as
+* :mod:`taskstack.envs.world` — the thin PyBullet wrapper (robot from the same URDF as
   taskstack's model, torque or position control, obstacle markers, headless rendering);
-* :mod:`envs.tracking` — computed-torque execution of the QP's q̈ from the
+* :mod:`taskstack.envs.tracking` — computed-torque execution of the QP's q̈ from the
   measured state, and the measured joint-limit excess of every physics substep;
-* :mod:`envs.torque_limits` — the URDF effort limits as hard rows on q̈;
-* :mod:`envs.scenes` — scenarios and per-episode scene sampling (pure numpy);
-* :mod:`envs.core` — :class:`~envs.core.TaskStackEnv`, every registered id:
+* :mod:`taskstack.envs.torque_limits` — the URDF effort limits as hard rows on q̈;
+* :mod:`taskstack.envs.scenes` — scenarios and per-episode scene sampling (pure numpy);
+* :mod:`taskstack.envs.core` — :class:`~taskstack.envs.core.TaskStackEnv`, every registered id:
   the agent picks references and switches, the QP reaches.
 
-Registered on ``import envs`` (or ``gym.register_envs(envs)``); then
+Registered on ``from taskstack import envs`` (or ``gym.register_envs(envs)``); then
 ``gym.make("TaskStack/ReachGazeAvoid-v0")``, or
-``gym.make("envs:TaskStack/ReachGazeAvoid-v0")`` which imports this package
-itself (RL Zoo: ``--gym-packages envs``). Importing is cheap: PyBullet,
+``gym.make("taskstack.envs:TaskStack/ReachGazeAvoid-v0")`` which imports this package
+itself (RL Zoo: ``--gym-packages taskstack.envs``). Importing is cheap: PyBullet,
 Pinocchio models and URDFs are loaded only by ``make``.
 
 Keyword arguments of ``gym.make`` (all ids): ``robot`` ("panda", "ur5"),
@@ -20,7 +20,7 @@ Keyword arguments of ``gym.make`` (all ids): ``robot`` ("panda", "ur5"),
 ``action_mode`` ("references", "joint"), ``reference`` ("workspace", "goal_offset"),
 ``control`` ("torque", "position"), ``render_mode``, the rates ``physics_dt``,
 ``control_dt``, ``control_steps``, and the success tolerances ``distance_threshold``,
-``gaze_threshold_deg``, ``success_speed`` (see :class:`envs.core.TaskStackEnv`).
+``gaze_threshold_deg``, ``success_speed`` (see :class:`taskstack.envs.core.TaskStackEnv`).
 """
 
 import gymnasium as _gym
@@ -37,5 +37,5 @@ MAX_EPISODE_STEPS = 50
 
 for _env_id, _kwargs in ENV_IDS.items():
     if _env_id not in _gym.registry:
-        _gym.register(id=_env_id, entry_point="envs.core:TaskStackEnv", kwargs=dict(_kwargs),
+        _gym.register(id=_env_id, entry_point="taskstack.envs.core:TaskStackEnv", kwargs=dict(_kwargs),
                       max_episode_steps=MAX_EPISODE_STEPS)

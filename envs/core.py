@@ -1,7 +1,7 @@
 """The TaskStack environments: a high-level policy picks references and switches, the QP reaches.
 
 One class, :class:`TaskStackEnv`, serves every registered id; its
-``scenario`` (:mod:`envs.scenes`) says which terms the stack has:
+``scenario`` (:mod:`taskstack.envs.scenes`) says which terms the stack has:
 
 =====================================  ==========================================================
 ``TaskStack/Reach-v0``                 reach > posture
@@ -13,7 +13,7 @@ One class, :class:`TaskStackEnv`, serves every registered id; its
 **Stepping.** One env step is one high-level decision. Inside it,
 ``control_steps`` control steps of the taskstack controller run from the
 *measured* PyBullet state, each with ``control_dt / physics_dt`` physics
-substeps (:mod:`envs.tracking`). Defaults: physics, joint PD and inverse
+substeps (:mod:`taskstack.envs.tracking`). Defaults: physics, joint PD and inverse
 dynamics at 200 Hz (5 ms), the QP at 20 Hz (50 ms), 2 control steps per env
 step, so ``env.unwrapped.dt`` = 0.1 s of simulated time per step. The QP rate
 is the throughput knob: ``control_dt=0.02, control_steps=5`` runs it at 50 Hz
@@ -23,7 +23,7 @@ the measured state every control step (the motion the QP's bounds were
 computed for); ``control="position"`` hands the references to PyBullet's
 position motors instead. Every stack has two hard terms: the joint bounds
 (:class:`taskstack.JointBounds`: position with braking, velocity,
-acceleration) and the torque limits (:class:`envs.torque_limits.TorqueLimits`:
+acceleration) and the torque limits (:class:`taskstack.envs.torque_limits.TorqueLimits`:
 the q̈ the URDF efforts can deliver).
 
 **Action** (``action_mode="references"``, the default): a flat
@@ -79,7 +79,7 @@ and truncate at the registered ``max_episode_steps`` (50 steps = 5 s).
   episode so far), ``floor_collision`` (bool: the floor part of it);
 * ``qp_status`` (per level, the worst status of the step's control steps), ``phase``;
 * ``tracking_error_rad``: ‖q_ref ⊖ q‖∞ (rad), how far the last control period ended from where
-  its q̈ should have taken the arm (:mod:`envs.tracking`);
+  its q̈ should have taken the arm (:mod:`taskstack.envs.tracking`);
 * ``joint_speed_ratio_max`` (unitless): the largest ``|v_i| / v_max,i`` over the joints and over
   the measured states after every physics substep of the step (≤ 1 within the URDF velocity
   limits; at reset, that of the reset state);
@@ -89,7 +89,7 @@ and truncate at the registered ``max_episode_steps`` (50 steps = 5 s).
 
 Obstacles are collision-free marker bodies in PyBullet: the QP keeps the arm
 away from them, and a collision is measured (fcl distance ≤ 0), not simulated.
-The floor is a marker for the robot too (:mod:`envs.world`): the QP does not
+The floor is a marker for the robot too (:mod:`taskstack.envs.world`): the QP does not
 know it, and touching it ends the episode as a collision.
 
 **Bad input** raises at the call that takes it: a keyword argument of the wrong type
@@ -151,7 +151,7 @@ STACK_EPSILON = 5e-5
 START_CLEARANCE = 0.08
 #: Joint acceleration limit (rad/s²) of the joint bounds (URDFs carry none; taskstack's default).
 ACCELERATION_LIMIT = 10.0
-#: Search radius (m) of the floor-contact check (:meth:`envs.world.PyBulletWorld.floor_distance`).
+#: Search radius (m) of the floor-contact check (:meth:`taskstack.envs.world.PyBulletWorld.floor_distance`).
 FLOOR_SEARCH = 0.01
 #: Safety and influence distances (m) of the avoidance term (DESIGN.md 2.6).
 SAFETY_DISTANCE = 0.05
@@ -272,9 +272,9 @@ class TaskStackEnv(gym.Env):
     """Goal-conditioned PyBullet environment with the taskstack QP as low-level controller.
 
     Args:
-        scenario: One of :data:`envs.scenes.SCENARIOS` (set by the registered id).
+        scenario: One of :data:`taskstack.envs.scenes.SCENARIOS` (set by the registered id).
         robot: ``"panda"`` (default) or ``"ur5"`` (its avoid scenes' goals lie on one side, see
-            :data:`envs.scenes.ROBOT_SETUPS`).
+            :data:`taskstack.envs.scenes.ROBOT_SETUPS`).
         mode: Stack mode, ``"strict"`` (default, eq. 1.9) or ``"soft"`` (eq. 1.10).
         reward_type: ``"dense"`` (default) or ``"sparse"``.
         action_mode: ``"references"`` (default) or ``"joint"``.
@@ -398,7 +398,7 @@ class TaskStackEnv(gym.Env):
         self.phases = PHASES[key]
         terms = {"reach": self.reach, "gaze": self.gaze, "avoid": self.avoid}
         # The margin keeps the joints as far inside their URDF limits as the physics' substeps can carry them
-        # past the QP's one-step Euler prediction in one period (envs.tracking.substep_position_gap): without
+        # past the QP's one-step Euler prediction in one period (taskstack.envs.tracking.substep_position_gap): without
         # it a joint braking onto its limit crossed it (up to 1.9 mrad), and PyBullet's joint-limit
         # constraint kicked the neighbouring joints past their speed limits.
         self.joint_bounds = ts.JointBounds(robot, self.control_dt, acceleration_limit=ACCELERATION_LIMIT,

@@ -1,6 +1,6 @@
 """Joint torque limits as rows on q̈: the QP only commands accelerations the motors can deliver.
 
-The computed-torque execution (:mod:`envs.tracking`) applies
+The computed-torque execution (:mod:`taskstack.envs.tracking`) applies
 ``τ = M(q) q̈ + h(q, v)`` (N·m; M the joint-space inertia, h the Coriolis,
 centrifugal and gravity torques, from the same URDF as PyBullet's model), and
 PyBullet's world clips τ to the URDF effort limits. A q̈ inside the joint

@@ -211,7 +211,7 @@ class PyBulletRun:
 
 
 class TrackedExecution:
-    """Executes controller steps in a :class:`envs.world.PyBulletWorld` by computed torque (module docstring).
+    """Executes controller steps in a :class:`taskstack.envs.world.PyBulletWorld` by computed torque (module docstring).
 
     :meth:`control_step` runs one control period from the measured state; afterwards ``q_ref``,
     ``v_ref`` hold the references of the period's end and :attr:`last_excess` the
@@ -304,7 +304,7 @@ def run_in_pybullet(controller, world, q0, *, duration: float, control_dt: float
 
     Args:
         controller: A taskstack controller on ``world.robot``.
-        world: An :class:`envs.world.PyBulletWorld`; its ``time_step`` must divide ``control_dt``.
+        world: An :class:`taskstack.envs.world.PyBulletWorld`; its ``time_step`` must divide ``control_dt``.
         q0: Start configuration (rad); the robot starts at rest.
         control_dt: Control period (s); ``control_dt / world.time_step`` physics substeps per step.
         tracker: A :class:`ComputedTorque`; default one with its default gains.

@@ -41,7 +41,7 @@ RENDER_MODES = (None, "rgb_array", "human")
 
 
 def _pybullet():
-    import pybullet  # imported lazily: `import envs` must stay cheap
+    import pybullet  # imported lazily: `from taskstack import envs` must stay cheap
 
     return pybullet
 

@@ -1,9 +1,9 @@
 # RL Zoo (rl_zoo3) hyperparameters of PPO for the TaskStack environments.
 #
-#   python -m rl_zoo3.train --algo ppo --env TaskStack/ReachGazeAvoid-v0 --gym-packages envs \
+#   python -m rl_zoo3.train --algo ppo --env TaskStack/ReachGazeAvoid-v0 --gym-packages taskstack.envs \
 #       --conf-file hyperparams/ppo.yml --vec-env subproc --num-threads 1 --seed 0 -f logs/zoo
 #
-# The values are the ones of policies.sb3.PPO_DEFAULTS (commented there): 2048 transitions per
+# The values are the ones of taskstack.policies.sb3.PPO_DEFAULTS (commented there): 2048 transitions per
 # update in total (n_steps is per env: 1024 x 2 envs), minibatches of 64, 10 epochs, gamma 0.98
 # (a ~50-step = one-episode horizon), GAE 0.95, clip 0.2, no entropy bonus, separate 256-256
 # actor and critic. No `normalize` (O(1) SI observations, self-contained model zips).

@@ -1,10 +1,10 @@
 # RL Zoo (rl_zoo3) hyperparameters of SAC + HER for the TaskStack environments.
 #
-#   python -m rl_zoo3.train --algo sac --env TaskStack/ReachGazeAvoid-v0 --gym-packages envs \
+#   python -m rl_zoo3.train --algo sac --env TaskStack/ReachGazeAvoid-v0 --gym-packages taskstack.envs \
 #       --conf-file hyperparams/sac.yml --vec-env subproc --num-threads 1 --seed 0 -f logs/zoo
 #
 # (see scripts/train.py's docstring for the full set of commands.) The values are the ones of
-# policies.sb3.SAC_DEFAULTS (the repo's own trainer, scripts/train.py), commented there:
+# taskstack.policies.sb3.SAC_DEFAULTS (the repo's own trainer, scripts/train.py), commented there:
 # RL Zoo's FetchReach HER setting (lr 1e-3, batch 256, gamma 0.95, tau 0.05), a 128-128 MLP,
 # 1000 warm-up transitions and one gradient step per two collected transitions. No `normalize`: the observations are O(1)
 # SI quantities and an unnormalized model is self-contained in its zip.
@@ -45,9 +45,9 @@ TaskStack/ReachGazeAvoidMoving-v0:
   n_timesteps: !!float 3e5
   n_envs: 2
 
-# The residual agent (policies.residual: SAC corrects the scripted policy's action; the README's
+# The residual agent (taskstack.policies.residual: SAC corrects the scripted policy's action; the README's
 # flagship). No HER: relabelling the goal would change the scripted action the stored correction
-# was added to. Needs `--gym-packages policies.residual` (which also registers the TaskStack ids).
+# was added to. Needs `--gym-packages taskstack.policies.residual` (which also registers the TaskStack ids).
 TaskStackResidual/ReachGazeAvoid-v0:
   <<: *taskstack-sac
   n_timesteps: !!float 2e5

@@ -4,7 +4,7 @@ Agarwal et al., "Deep Reinforcement Learning at the Edge of the Statistical Prec
 2021), and their library ``rliable``, which does the statistics here:
 
 * the **score** of one training seed (a *run*) is its success rate on the same held-out scenes
-  (:data:`policies.sweep.HELD_OUT_SEEDS`), a fraction in [0, 1];
+  (:data:`taskstack.policies.sweep.HELD_OUT_SEEDS`), a fraction in [0, 1];
 * the **interquartile mean** (IQM) of the runs' scores is the 25 % trimmed mean
   (``rliable.metrics.aggregate_iqm`` = ``scipy.stats.trim_mean(·, 0.25)``, which drops
   ``floor(n / 4)`` runs at each end: with 3 or fewer seeds it *is* the mean);
@@ -23,7 +23,7 @@ the caller's random stream is untouched. The IQM statistic handed to the bootstr
 scipy's ``trim_mean`` costs ~1 ms of argument handling per call, i.e. about a minute per interval
 at 50,000 resamples.
 
-:func:`aggregate` turns the per-trial reports of :func:`policies.sweep.trial_report` into one
+:func:`aggregate` turns the per-trial reports of :func:`taskstack.policies.sweep.trial_report` into one
 record per configuration (plus the scripted/random baselines on the same scenes);
 :func:`markdown_table` renders it and :func:`plot_learning_curves` draws the mean learning curve
 with its 95 % band across seeds.
@@ -216,7 +216,7 @@ def aggregate(trial_reports: Sequence[dict], baselines: Sequence[dict] = (), rep
     """Per-configuration statistics of a sweep's per-trial reports, plus baseline rows.
 
     Args:
-        trial_reports: :func:`policies.sweep.trial_report` dicts (keys ``config``, ``label``, ``algo``,
+        trial_reports: :func:`taskstack.policies.sweep.trial_report` dicts (keys ``config``, ``label``, ``algo``,
             ``env_id``, ``seed``, ``budget``, ``heldout`` (an ``evaluate_policy`` summary), ``curve``
             (``timesteps``, ``success_rate``), ``train`` (``steps_per_s``, ``wall_time_s``)).
         baselines: ``evaluate_policy`` summaries with a ``name`` (scripted, random), on the same scenes.

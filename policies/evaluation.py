@@ -6,7 +6,7 @@
 numbers are comparable across policies. A *policy* is anything with the
 Stable-Baselines3 ``predict(obs, state, episode_start, deterministic) ->
 (action, state)`` signature on one (unbatched) Dict observation: SB3 models
-(``MultiInputPolicy``), :class:`policies.scripted.ScriptedPolicy` and
+(``MultiInputPolicy``), :class:`taskstack.policies.scripted.ScriptedPolicy` and
 :class:`RandomPolicy`. A ``reset()`` method, if the policy has one, is
 called at every episode start.
 
@@ -94,8 +94,8 @@ def env_kwargs_from_args(args) -> dict:
 
 
 def make_env(env_id: str, env_kwargs: dict | None = None) -> gym.Env:
-    """``gym.make`` of a (short or full) TaskStack id after ``import envs`` (which registers the ids)."""
-    import envs  # noqa: F401  (registers the TaskStack/* ids)
+    """``gym.make`` of a (short or full) TaskStack id after ``from taskstack import envs`` (which registers the ids)."""
+    from taskstack import envs  # noqa: F401  (registers the TaskStack/* ids)
 
     return gym.make(resolve_env_id(env_id), **dict(env_kwargs or {}))
 
@@ -196,7 +196,7 @@ def evaluate_baselines(env_id: str, n_episodes: int, seed: int, reward_type: str
     """The reference rows of every results table, on the scenes ``seed … seed + n_episodes − 1``.
 
     :class:`RandomPolicy` (generator seed 0) in both action modes (``references`` and ``joint``)
-    and :class:`policies.scripted.ScriptedPolicy` (references mode), each an
+    and :class:`taskstack.policies.scripted.ScriptedPolicy` (references mode), each an
     :func:`evaluate_policy` summary on ``env_id`` with ``reward_type``, plus ``name``
     (``"random (references)"``, ``"random (joint)"``, ``"scripted"``), ``policy``, ``action_mode``
     and ``train_steps`` (0).

@@ -7,7 +7,7 @@ Residual policy learning (Silver et al. 2018; Johannink et al. 2019): the execut
 with ``a_agent ∈ [−1, 1]`` the agent's action and ``s`` a per-entry scale
 (:data:`RESIDUAL_SCALE`): ±0.3 on the reach reference, ±0.5 on the gaze-target offset and
 ±2 on the switch scores (enough to overrule the scripted phase choice, whose scores are ±1).
-With ``a_agent = 0`` it *is* the scripted policy (:class:`policies.scripted.ScriptedPolicy`),
+With ``a_agent = 0`` it *is* the scripted policy (:class:`taskstack.policies.scripted.ScriptedPolicy`),
 so the agent starts from the baseline and can only be judged on what it adds (time to success).
 
 Near the goal the correction fades out: it is multiplied by ``min(1, ‖p_hand − p_goal‖ / r_fade)``
@@ -22,8 +22,8 @@ env's followed by the scripted action ``a_scripted(obs)`` and a one-hot of the s
 (``direct``/``climb``/``across``) and the fade factor: without them the critic would have to guess what its
 correction is added to. ``achieved_goal``/``desired_goal`` are unchanged.
 
-Registered ids (on ``import policies.residual``, or with the module prefix
-``gym.make("policies.residual:TaskStackResidual/ReachGazeAvoid-v0")``, which imports it):
+Registered ids (on ``import taskstack.policies.residual``, or with the module prefix
+``gym.make("taskstack.policies.residual:TaskStackResidual/ReachGazeAvoid-v0")``, which imports it):
 ``TaskStackResidual/ReachGazeAvoid-v0`` and ``TaskStackResidual/ReachGazeAvoidMoving-v0``, the
 TaskStack envs (references action mode, same keyword arguments) wrapped in
 :class:`ResidualScriptedEnv`. Episodes, rewards and ``info`` are the wrapped env's.
@@ -34,7 +34,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from envs.core import check_action
+from taskstack.envs.core import check_action
 
 from .scripted import ScriptedPolicy
 
@@ -121,7 +121,7 @@ def make_residual_env(scenario_id: str = "TaskStack/ReachGazeAvoid-v0", observe_
     """``gym.make(scenario_id, **kwargs)`` wrapped in :class:`ResidualScriptedEnv` (registry entry point).
 
     ``observe_base`` and ``fade_radius`` go to the wrapper; every other keyword argument to the TaskStack env."""
-    import envs  # noqa: F401  (registers the TaskStack ids)
+    from taskstack import envs  # noqa: F401  (registers the TaskStack ids)
 
     if kwargs.get("action_mode", "references") != "references":
         raise ValueError("the residual policy corrects the scripted one: action_mode must be 'references'")
@@ -136,5 +136,5 @@ RESIDUAL_IDS = {
 
 for _id, _base in RESIDUAL_IDS.items():
     if _id not in gym.registry:
-        gym.register(id=_id, entry_point="policies.residual:make_residual_env", kwargs={"scenario_id": _base},
+        gym.register(id=_id, entry_point="taskstack.policies.residual:make_residual_env", kwargs={"scenario_id": _base},
                      max_episode_steps=50, disable_env_checker=True)

@@ -13,23 +13,23 @@ target increments directly (the RL baseline without the stack).
   and ``evaluations.npz`` (``EvalCallback`` on a separately seeded eval env),
   ``checkpoints/``, ``monitor/``, ``progress.csv`` + TensorBoard events, ``config.json``;
   (``on_evaluation`` hands each periodic evaluation, an :class:`EvaluationPoint`, to a caller:
-  ``policies.sweep`` reports it to Ray Tune);
+  ``taskstack.policies.sweep`` reports it to Ray Tune);
 * :func:`load_model` — reads the algorithm from that ``config.json`` (or tries PPO, then SAC);
 * :func:`evaluate_run` — a run folder's model on seeded scenes (with its own env kwargs), and
   :func:`learning_curve` — its periodic evaluations: what ``scripts/report_results.py`` and
-  ``policies.sweep`` both use.
+  ``taskstack.policies.sweep`` both use.
 
 Observations are the envs' ``Dict(observation, achieved_goal, desired_goal)``; both agents
 use ``MultiInputPolicy`` on it (no ``VecNormalize``: the quantities are O(1) in SI units —
 metres, radians, rad/s — and an unnormalized model is self-contained in its zip, so
-:mod:`policies.evaluation` can run it without extra statistics files).
+:mod:`taskstack.policies.evaluation` can run it without extra statistics files).
 
 Torch runs on one thread by default (``torch_threads=1``): these are small MLPs, and on a
 2-core machine a second torch thread only competes with the PyBullet/QP workers.
 
 Example::
 
-    from policies.sb3 import train, load_model
+    from taskstack.policies.sb3 import train, load_model
     path = train("sac", "TaskStack/ReachGazeAvoid-v0", 200_000, n_envs=2, seed=0, out_dir="runs/sac_rga")
     model = load_model(path)
 """
@@ -164,7 +164,7 @@ def set_torch_threads(n: int | None = 1) -> None:
 class EnvFactory:
     """Picklable env constructor for (Subproc)VecEnv workers.
 
-    ``import envs`` runs inside the worker before ``gym.make``, so the ``TaskStack/*`` ids are
+    ``from taskstack import envs`` runs inside the worker before ``gym.make``, so the ``TaskStack/*`` ids are
     registered in ``forkserver``/``spawn`` processes too. The env is wrapped in a
     ``Monitor`` (episode return/length and ``is_success`` at episode end; a CSV in
     ``monitor_dir`` if given) and its action space seeded ``seed + rank``.
@@ -179,7 +179,7 @@ class EnvFactory:
         self.monitor_dir = None if monitor_dir is None else str(monitor_dir)
 
     def __call__(self) -> gym.Env:
-        import envs  # noqa: F401  (registers the ids in this process)
+        from taskstack import envs  # noqa: F401  (registers the ids in this process)
 
         env = gym.make(self.env_id, **self.env_kwargs)
         filename = None
@@ -511,7 +511,7 @@ def learning_curve(run_dir: str | os.PathLike) -> tuple[np.ndarray, np.ndarray] 
 
 def evaluate_run(run_dir: str | os.PathLike, n_episodes: int, seed: int, model_file: str = "best",
                  reward_type: str | None = "dense", progress: bool = False) -> dict[str, Any]:
-    """Evaluate the model of a :func:`train` run folder on seeded scenes (:func:`policies.evaluation.evaluate_policy`).
+    """Evaluate the model of a :func:`train` run folder on seeded scenes (:func:`taskstack.policies.evaluation.evaluate_policy`).
 
     The env id and kwargs come from the run's ``config.json`` (so a joint-mode run is evaluated in
     the joint mode); ``reward_type`` replaces the training reward (``None``: keep it), so that mean
@@ -527,7 +527,7 @@ def evaluate_run(run_dir: str | os.PathLike, n_episodes: int, seed: int, model_f
         progress: A tqdm bar over the episodes.
 
     Returns:
-        The :func:`~policies.evaluation.evaluate_policy` summary plus ``policy`` (the algo),
+        The :func:`~taskstack.policies.evaluation.evaluate_policy` summary plus ``policy`` (the algo),
         ``action_mode``, ``train_reward_type``, ``train_steps``, ``train_wall_time_s`` and ``model`` (path).
 
     Raises:
@@ -539,7 +539,7 @@ def evaluate_run(run_dir: str | os.PathLike, n_episodes: int, seed: int, model_f
     folder = Path(run_dir)
     cfg_path = folder / "config.json"
     if not cfg_path.is_file():
-        raise FileNotFoundError(f"{folder} has no config.json (not a policies.sb3.train output folder)")
+        raise FileNotFoundError(f"{folder} has no config.json (not a taskstack.policies.sb3.train output folder)")
     cfg = json.loads(cfg_path.read_text())
     model_path = folder / f"{model_file}_model.zip"
     if not model_path.is_file():

@@ -232,7 +232,7 @@ class ScriptedPolicy:
         ref = self.reference(obs)
         action = -np.ones(self.action_dim)
         if self.reference_mode == "goal_offset":
-            from envs.core import REFERENCE_OFFSET
+            from taskstack.envs.core import REFERENCE_OFFSET
 
             action[:3] = np.clip((ref - np.asarray(obs["desired_goal"])) / REFERENCE_OFFSET, -1.0, 1.0)
         else:

@@ -1,8 +1,8 @@
 """Multi-seed sweeps of the SB3 trainings on Ray Tune: named configurations × seeds, resumable.
 
-A *trial* is one :func:`policies.sb3.train` run (the code path of ``scripts/train.py``) of a named
+A *trial* is one :func:`taskstack.policies.sb3.train` run (the code path of ``scripts/train.py``) of a named
 :class:`TrainingConfig` with one seed, followed by the evaluation of its ``best_model.zip`` on the
-held-out scenes :data:`HELD_OUT_SEEDS` (:func:`policies.sb3.evaluate_run`). Each trial has its own
+held-out scenes :data:`HELD_OUT_SEEDS` (:func:`taskstack.policies.sb3.evaluate_run`). Each trial has its own
 folder ``SWEEP_DIR/trials/<config>_s<seed>/`` holding what ``scripts/train.py`` writes
 (``config.json``, ``progress.csv``, ``evaluations.npz``, ``checkpoints/``, ``best_model.zip``,
 ``final_model.zip``, ``monitor/``, TensorBoard events) plus ``trial.json`` (the trial's
@@ -20,7 +20,7 @@ no replay buffer, so continuing from it would not be the same training). A folde
 is an error, never silently reused.
 
 Seeds: training envs are seeded ``seed + rank`` and the trainer's eval env ``seed + 10_000``
-(:func:`policies.sb3.train`); each draws its later scenes from that generator. The held-out scenes
+(:func:`taskstack.policies.sb3.train`); each draws its later scenes from that generator. The held-out scenes
 are ``reset(seed=s)`` for ``s`` in :data:`HELD_OUT_SEEDS`, seeds no trainer uses
 (:func:`check_seeds` enforces it) and not the README's earlier 1000–1049.
 """
@@ -44,12 +44,12 @@ HELD_OUT_SEEDS = range(2000, 2100)
 #: Env of the sweep's table (the baselines are evaluated on it; the residual configuration wraps it).
 SWEEP_ENV = "TaskStack/ReachGazeAvoid-v0"
 
-#: Trial folder of a finished training (``policies.sb3.train``) that this module adds.
+#: Trial folder of a finished training (``taskstack.policies.sb3.train``) that this module adds.
 SPEC_FILE, REPORT_FILE = "trial.json", "report.json"
 
 
 class TrainingConfig(NamedTuple):
-    """A named training configuration: everything of a :func:`policies.sb3.train` call but the seed and budget.
+    """A named training configuration: everything of a :func:`taskstack.policies.sb3.train` call but the seed and budget.
 
     Attributes:
         name: Identifier (``[a-z0-9_]``), the prefix of its trial folders.
@@ -57,7 +57,7 @@ class TrainingConfig(NamedTuple):
         algo: ``"sac"`` or ``"ppo"``.
         env_id: Registered id (``"TaskStack/ReachGazeAvoid-v0"``, or with a module prefix).
         env_kwargs: ``gym.make`` keyword arguments (JSON values).
-        hyperparams: Overrides of ``policies.sb3`` defaults (SB3 names, JSON values; ``None`` allowed).
+        hyperparams: Overrides of ``taskstack.policies.sb3`` defaults (SB3 names, JSON values; ``None`` allowed).
         n_envs: Training envs per trial.
         vec: ``"dummy"`` (all envs in the trial's process) or ``"subproc"`` (one process per env).
         n_seeds: Default number of seeds (0, 1, ...).
@@ -77,7 +77,7 @@ class TrainingConfig(NamedTuple):
 def _configs() -> dict[str, TrainingConfig]:
     refs = {"action_mode": "references", "reference": "workspace"}
     joint = {"action_mode": "joint"}
-    residual = "policies.residual:TaskStackResidual/ReachGazeAvoid-v0"
+    residual = "taskstack.policies.residual:TaskStackResidual/ReachGazeAvoid-v0"
     # PPO steps two envs in one DummyVecEnv: the same update (n_steps = PPO_ROLLOUT // n_envs, 2048
     # transitions) as the README's single-env rows, one batched policy forward pass per two env
     # steps (~12 % less CPU per env step than one env, measured). A SubprocVecEnv spends ~10 % more
@@ -244,12 +244,12 @@ def trial_state(spec: dict) -> str:
 
 def trial_report(trial_dir: str | os.PathLike, heldout_seed: int, heldout_episodes: int,
                  reward_type: str = "dense", spec: dict | None = None) -> dict[str, Any]:
-    """Evaluate a trained trial on the held-out scenes; the per-trial report that :mod:`policies.aggregate` reads.
+    """Evaluate a trained trial on the held-out scenes; the per-trial report that :mod:`taskstack.policies.aggregate` reads.
 
     Returns:
         ``name``, ``config`` (name), ``label``, ``algo``, ``env_id``, ``env_kwargs``, ``hyperparams``
         (as trained, ``config.json``), ``seed``, ``budget``, ``heldout`` (the
-        :func:`policies.sb3.evaluate_run` summary of ``best_model.zip`` on scenes ``heldout_seed …``),
+        :func:`taskstack.policies.sb3.evaluate_run` summary of ``best_model.zip`` on scenes ``heldout_seed …``),
         ``curve`` (the trainer's periodic evaluations: ``timesteps``, ``success_rate``,
         ``mean_reward``, ``n_eval_episodes``, ``eval_seed``) and ``train`` (``num_timesteps``,
         ``wall_time_s``, ``steps_per_s`` = env steps per second of wall time of the whole training
@@ -462,13 +462,13 @@ def sweep_wall_time(sweep_dir: str | os.PathLike) -> dict[str, Any]:
 
 def aggregate_sweep(out_dir: str | os.PathLike, sweep_dir: str | os.PathLike | None = None,
                     names: Sequence[str] | None = None, reps: int | None = None) -> dict[str, Any]:
-    """A sweep's results table from its per-trial reports (:func:`policies.aggregate.aggregate`).
+    """A sweep's results table from its per-trial reports (:func:`taskstack.policies.aggregate.aggregate`).
 
     Writes into ``out_dir``: ``trials/<trial>.json`` (with ``sweep_dir``: replaced by copies of the
     reports of its finished trials, restricted to ``names`` if given; without ``sweep_dir`` the
     reports already there are used, so the table is re-derived without re-training),
     ``sweep_log.json`` (:func:`sweep_wall_time`, with ``sweep_dir``), ``baselines.json`` (scripted
-    and random on the same held-out scenes, :func:`policies.evaluation.evaluate_baselines`:
+    and random on the same held-out scenes, :func:`taskstack.policies.evaluation.evaluate_baselines`:
     evaluated with ``sweep_dir``, or if missing or on other scenes; otherwise reused),
     ``aggregate.json`` (plus ``sweep``: wall time, env steps and env steps per
     second of the whole sweep, when its log is there), ``table.md`` and ``learning_curves.png``.
@@ -478,7 +478,7 @@ def aggregate_sweep(out_dir: str | os.PathLike, sweep_dir: str | os.PathLike | N
 
     Raises:
         FileNotFoundError: no reports.
-        ValueError: reports that do not fit together (see :func:`policies.aggregate.aggregate`).
+        ValueError: reports that do not fit together (see :func:`taskstack.policies.aggregate.aggregate`).
     """
     from . import aggregate as agg
     from .evaluation import evaluate_baselines

@@ -56,7 +56,7 @@ from typing import Callable, Sequence
 import gymnasium as gym
 from tqdm import tqdm
 
-import envs
+from taskstack import envs
 from _common import json_safe, machine_setup, quiet_native_output, setup_line
 
 #: Benchmark configurations: name → extra keyword arguments of ``gym.make`` (times in s).

@@ -16,7 +16,7 @@ with the obstacle static or moving across the path. Two simulations:
 integrator (``taskstack.simulate``, control period ``--dt``, default 10 ms).
 The obstacle is a sphere; every variant has hard joint bounds (DESIGN.md 2.5)
 and self-collision pairs in the avoidance term (DESIGN.md 2.6), and a posture
-level of its own. A scripted router (``policies.scripted.ViaPointRouter``)
+level of its own. A scripted router (``taskstack.policies.scripted.ViaPointRouter``)
 sends the reach task a via point beside the sphere while the straight way is
 blocked. Measured without it (static variants): the avoidance rows alone also
 slide the hand around this sphere, but graze d_s (4.9 cm at closest, against
@@ -28,7 +28,7 @@ environment issue's scenes, which the PyBullet path runs.
 ``TaskStack/ReachGazeAvoidMoving-v0`` (the panel sliding along its width) for
 the ``moving_*`` ones, made with ``mode="strict"``/``"soft"``. The high-level
 decisions come from the scripted policy of the collision issue
-(``policies.scripted.ScriptedPolicy``): the reach reference climbs over the
+(``taskstack.policies.scripted.ScriptedPolicy``): the reach reference climbs over the
 panel's top edge, goes across above the goal, then the goal itself; the phase
 is avoidance > reach > gaze, switched to avoidance > gaze > reach within 3 cm
 of the goal. Environment defaults: physics with joint PD and inverse dynamics
@@ -72,7 +72,7 @@ from pathlib import Path
 import numpy as np
 
 import taskstack as ts
-from policies.scripted import SphereRegion, ViaPointRouter
+from taskstack.policies.scripted import SphereRegion, ViaPointRouter
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import write_gif  # noqa: E402
@@ -201,9 +201,9 @@ def run_env_variant(name: str, duration: float, seed: int = 0, gif: Path | None 
     """
     import gymnasium as gym
 
-    import envs
-    from envs.core import SAFETY_DISTANCE as ENV_SAFETY_DISTANCE
-    from policies.scripted import ScriptedPolicy
+    from taskstack import envs
+    from taskstack.envs.core import SAFETY_DISTANCE as ENV_SAFETY_DISTANCE
+    from taskstack.policies.scripted import ScriptedPolicy
 
     moving = name.startswith("moving")
     mode = name.split("_")[1]

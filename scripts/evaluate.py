@@ -3,7 +3,7 @@
 Episode ``i`` starts from ``env.reset(seed=SEED + i)`` (default seeds 1000, 1001, ...: disjoint
 from the training envs' ``seed + rank`` and from the trainer's eval env, ``seed + 10000``), so
 every policy evaluated with the same ``--seed`` meets the same scenes. The report
-(:func:`policies.evaluation.evaluate_policy`) has success_rate, mean/std return, collisions
+(:func:`taskstack.policies.evaluation.evaluate_policy`) has success_rate, mean/std return, collisions
 (episodes with one) and collision_rate, mean/median time to success (s of simulated time, over
 the successful episodes; null if none), mean episode steps, mean final reach error (m), and
 per-episode lists.
@@ -46,7 +46,7 @@ def _record_gif(policy, env_id: str, env_kwargs: dict, seed: int, deterministic:
     """Record episode ``seed`` with an ``rgb_array`` env and write it to ``path``; returns a summary."""
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from _common import write_gif
-    from policies.evaluation import make_env, record_episode
+    from taskstack.policies.evaluation import make_env, record_episode
 
     env = make_env(env_id, dict(env_kwargs, render_mode="rgb_array"))
     try:
@@ -68,7 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="env id, short or full (None: the model's config.json, else ReachGazeAvoid-v0)")
     p.add_argument("--episodes", type=int, default=50, help="number of episodes")
     p.add_argument("--seed", type=int, default=1000, help="episode i is reset with seed + i")
-    from policies.evaluation import add_env_arguments
+    from taskstack.policies.evaluation import add_env_arguments
 
     add_env_arguments(p, "the model's config.json, else the env default")
     p.add_argument("--stochastic", action="store_true", help="sample SB3 actions instead of the mean action")
@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.episodes < 1:
         raise SystemExit("--episodes must be >= 1")
-    from policies.evaluation import RandomPolicy, env_kwargs_from_args, evaluate_policy, make_env, resolve_env_id
+    from taskstack.policies.evaluation import RandomPolicy, env_kwargs_from_args, evaluate_policy, make_env, resolve_env_id
 
     try:
         overrides = env_kwargs_from_args(args)
@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"error: {exc}") from None
 
     if args.model is not None:
-        from policies.sb3 import load_model, make_env_for_model, read_config, set_torch_threads
+        from taskstack.policies.sb3 import load_model, make_env_for_model, read_config, set_torch_threads
 
         set_torch_threads(args.threads if args.threads > 0 else None)
         env_id = args.env if args.env or read_config(args.model) else "ReachGazeAvoid-v0"
@@ -111,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
         env_kwargs = overrides
         env = make_env(env_id, env_kwargs)
         if args.policy == "scripted":
-            from policies.scripted import ScriptedPolicy
+            from taskstack.policies.scripted import ScriptedPolicy
 
             policy = ScriptedPolicy(env)
         else:

@@ -5,7 +5,7 @@ Every policy meets the same seeded scenes (episode ``i`` from ``reset(seed=SEED 
 seeds 1000…1049, disjoint from training and from the trainer's eval seeds):
 
 * ``random`` in both action modes (``references`` and ``joint``);
-* ``scripted`` (:class:`policies.scripted.ScriptedPolicy`, references mode only);
+* ``scripted`` (:class:`taskstack.policies.scripted.ScriptedPolicy`, references mode only);
 * every ``--run NAME=DIR`` written by ``scripts/train.py`` (its ``best_model.zip`` by default,
   evaluated with the env kwargs of its ``config.json``, so a joint-mode run is evaluated in the
   joint mode).
@@ -14,7 +14,7 @@ All rows are evaluated with the same reward (``--reward-type``, default dense), 
 trained on: the reward does not change the dynamics or the success test, and the mean returns
 are then comparable.
 
-Writes ``DIR/results.json`` (every evaluation, :func:`policies.evaluation.evaluate_policy`),
+Writes ``DIR/results.json`` (every evaluation, :func:`taskstack.policies.evaluation.evaluate_policy`),
 ``DIR/results.md`` (the table) and ``DIR/learning_curves.png`` (success rate of the periodic
 evaluations against env steps, one line per run, with the scripted and random levels).
 
@@ -50,8 +50,8 @@ def _run_arg(text: str) -> tuple[str, Path]:
 def evaluate_all(env_id: str, runs: list[tuple[str, Path]], episodes: int, seed: int, model_file: str,
                  progress: bool, reward_type: str = "dense") -> list[dict]:
     """One evaluation per row of the table (random ×2, scripted, each run), all with ``reward_type``."""
-    from policies.evaluation import evaluate_baselines
-    from policies.sb3 import evaluate_run
+    from taskstack.policies.evaluation import evaluate_baselines
+    from taskstack.policies.sb3 import evaluate_run
 
     rows = evaluate_baselines(env_id, episodes, seed, reward_type, progress)
     for name, folder in runs:
@@ -84,7 +84,7 @@ def plot_curves(runs: list[tuple[str, Path]], rows: list[dict], env_id: str, pat
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from policies.sb3 import learning_curve
+    from taskstack.policies.sb3 import learning_curve
 
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for name, folder in runs:
@@ -123,8 +123,8 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
-    from policies.evaluation import resolve_env_id
-    from policies.sb3 import set_torch_threads
+    from taskstack.policies.evaluation import resolve_env_id
+    from taskstack.policies.sb3 import set_torch_threads
 
     set_torch_threads(1)
     env_id = resolve_env_id(args.env)

@@ -1,11 +1,11 @@
 #!/usr/bin/env python
 """Multi-seed sweeps of the README's RL configurations on Ray Tune, and their aggregate table.
 
-Subcommands (library: :mod:`policies.sweep`, :mod:`policies.aggregate`):
+Subcommands (library: :mod:`taskstack.policies.sweep`, :mod:`taskstack.policies.aggregate`):
 
-* ``run`` — named configurations × seeds, each trial one ``policies.sb3.train`` run (the code path
+* ``run`` — named configurations × seeds, each trial one ``taskstack.policies.sb3.train`` run (the code path
   of ``scripts/train.py``) on one CPU and one torch thread, then its ``best_model.zip`` evaluated on
-  the 100 held-out scenes (``policies.sweep.HELD_OUT_SEEDS``, seeds 2000–2099). By default on an
+  the 100 held-out scenes (``taskstack.policies.sweep.HELD_OUT_SEEDS``, seeds 2000–2099). By default on an
   embedded local Ray with the machine's cores; ``--address`` joins an existing Ray cluster (the
   sweep folder must then be on a filesystem every node mounts). Rerunning the same command resumes:
   finished trials are skipped, interrupted ones restart. ``--aggregate-out DIR`` aggregates afterwards.
@@ -38,7 +38,7 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescrip
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from policies.sweep import CONFIGS, SweepSettings
+    from taskstack.policies.sweep import CONFIGS, SweepSettings
 
     d = SweepSettings()
     p = argparse.ArgumentParser(prog="scripts/sweep.py", description=__doc__, formatter_class=_HelpFormatter)
@@ -71,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
                          formatter_class=_HelpFormatter)
     agg.add_argument("--out", type=Path, required=True, help="output folder (trials/ inside holds the reports)")
     agg.add_argument("--sweep-dir", type=Path, default=None, help="copy the finished trials' reports from here first")
-    agg.add_argument("--reps", type=int, default=None, help="bootstrap resamples (None: policies.aggregate's 50,000)")
+    agg.add_argument("--reps", type=int, default=None, help="bootstrap resamples (None: taskstack.policies.aggregate's 50,000)")
     return p
 
 
@@ -82,7 +82,7 @@ def _check_positive(parser, **values) -> None:
 
 
 def cmd_run(args, parser) -> int:
-    from policies.sweep import CONFIGS, SweepSettings, run_sweep, trial_grid
+    from taskstack.policies.sweep import CONFIGS, SweepSettings, run_sweep, trial_grid
 
     _check_positive(parser, seeds=args.seeds, budget=args.budget, eval_freq=args.eval_freq,
                     eval_episodes=args.eval_episodes, checkpoint_freq=args.checkpoint_freq,
@@ -114,7 +114,7 @@ def cmd_status(args) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    from policies.sweep import sweep_status
+    from taskstack.policies.sweep import sweep_status
 
     rows = sweep_status(args.sweep_dir)
     table = Table(title=f"{args.sweep_dir}: {sum(r.state == 'done' for r in rows)} of {len(rows)} trials done")
@@ -128,9 +128,9 @@ def cmd_status(args) -> int:
 
 
 def aggregate_into(out: Path, sweep_dir: Path | None, names: list[str] | None = None, reps: int | None = None) -> int:
-    """:func:`policies.sweep.aggregate_sweep` into ``out``; prints the table."""
-    from policies.aggregate import markdown_table
-    from policies.sweep import aggregate_sweep
+    """:func:`taskstack.policies.sweep.aggregate_sweep` into ``out``; prints the table."""
+    from taskstack.policies.aggregate import markdown_table
+    from taskstack.policies.sweep import aggregate_sweep
 
     try:
         result = aggregate_sweep(out, sweep_dir, names, **({} if reps is None else {"reps": reps}))

@@ -1,6 +1,6 @@
 """Train a Stable-Baselines3 agent (PPO, or SAC + HER) on a TaskStack environment.
 
-A thin CLI over :func:`policies.sb3.train` (hyperparameters: ``policies.sb3.PPO_DEFAULTS`` /
+A thin CLI over :func:`taskstack.policies.sb3.train` (hyperparameters: ``taskstack.policies.sb3.PPO_DEFAULTS`` /
 ``SAC_DEFAULTS``, commented there). Everything goes into ``--out``: ``final_model.zip``,
 ``best_model.zip`` + ``evaluations.npz`` (periodic evaluation on a separately seeded env),
 ``checkpoints/``, ``monitor/*.monitor.csv``, ``progress.csv`` and TensorBoard events
@@ -25,20 +25,20 @@ Examples::
 
 RL Zoo: the same hyperparameters, in rl_zoo3's YAML format, are in ``hyperparams/{ppo,sac}.yml``
 (keys ``TaskStack/Reach-v0``, ``ReachGaze-v0``, ``ReachGazeAvoid-v0``, ``ReachGazeAvoidMoving-v0``).
-``--gym-packages envs`` registers the ids, ``--vec-env subproc`` runs the ``n_envs`` of the YAML
+``--gym-packages taskstack.envs`` registers the ids, ``--vec-env subproc`` runs the ``n_envs`` of the YAML
 in parallel, ``--num-threads 1`` keeps torch on one thread; env kwargs go through
 ``--env-kwargs action_mode:"'joint'"`` (rl_zoo3 evaluates each ``key:value``)::
 
-    python -m rl_zoo3.train --algo sac --env TaskStack/ReachGazeAvoid-v0 --gym-packages envs \\
+    python -m rl_zoo3.train --algo sac --env TaskStack/ReachGazeAvoid-v0 --gym-packages taskstack.envs \\
         --conf-file hyperparams/sac.yml --vec-env subproc --num-threads 1 --seed 0 -f logs/zoo
 
-    python -m rl_zoo3.train --algo ppo --env TaskStack/Reach-v0 --gym-packages envs \\
+    python -m rl_zoo3.train --algo ppo --env TaskStack/Reach-v0 --gym-packages taskstack.envs \\
         --conf-file hyperparams/ppo.yml --vec-env subproc --num-threads 1 --seed 0 -f logs/zoo
 
 RL Zoo's default ``--eval-freq`` is 25000 steps (5 episodes each, ``--eval-episodes``); a tiny
 check run that evaluates and updates (verified with rl_zoo3 2.9.2, ~20 s)::
 
-    python -m rl_zoo3.train --algo sac --env TaskStack/ReachGazeAvoid-v0 --gym-packages envs \\
+    python -m rl_zoo3.train --algo sac --env TaskStack/ReachGazeAvoid-v0 --gym-packages taskstack.envs \\
         --conf-file hyperparams/sac.yml --vec-env subproc --num-threads 1 --seed 0 -n 600 \\
         --eval-freq 400 --eval-episodes 2 -params learning_starts:200 -f /tmp/zoo_logs
 
@@ -72,7 +72,7 @@ def parse_hyperparams(items: list[str] | None) -> dict:
         try:
             value = ast.literal_eval(text)
         except (ValueError, SyntaxError):
-            value = text  # policies.sb3 evaluates "dict(...)" kwargs strings and class names like the RL Zoo
+            value = text  # taskstack.policies.sb3 evaluates "dict(...)" kwargs strings and class names like the RL Zoo
         out[key] = value
     return out
 
@@ -91,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vec", choices=["subproc", "dummy"], default="subproc", help="VecEnv type when --n-envs > 1")
     p.add_argument("--seed", type=int, default=0, help="seed of the model and the training envs (seed + rank)")
     p.add_argument("--out", default=None, help="output folder (None: runs/<algo>_<env>_s<seed>)")
-    from policies.evaluation import add_env_arguments
+    from taskstack.policies.evaluation import add_env_arguments
 
     add_env_arguments(p)
     p.add_argument("--eval-freq", type=int, default=10_000, help="evaluate every N env steps (<= 0: never)")
@@ -109,8 +109,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from policies.evaluation import env_kwargs_from_args, resolve_env_id
-    from policies.sb3 import train
+    from taskstack.policies.evaluation import env_kwargs_from_args, resolve_env_id
+    from taskstack.policies.sb3 import train
 
     env_id = resolve_env_id(args.env)
     try:

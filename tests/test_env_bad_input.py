@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 pytest.importorskip("pybullet")
-import envs  # noqa: E402, F401  (registers the ids)
+from taskstack import envs  # noqa: E402, F401  (registers the ids)
 import taskstack as ts  # noqa: E402
 
 ID = "TaskStack/Reach-v0"
@@ -37,7 +37,7 @@ def test_calls_after_close_raise_a_clear_error(call, unwrapped):
 
 
 def test_a_closed_world_says_so():
-    from envs.world import PyBulletWorld
+    from taskstack.envs.world import PyBulletWorld
 
     world = PyBulletWorld(ts.load_robot("panda"))
     world.close()

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 pybullet = pytest.importorskip("pybullet")
-import envs  # noqa: E402  (registers the ids)
+from taskstack import envs  # noqa: E402  (registers the ids)
 
 IDS = list(envs.ENV_IDS)
 SPEED_RATIO_BOUND = 1.1
@@ -175,7 +175,7 @@ def test_a_joint_target_driven_into_the_floor_ends_the_episode_as_a_collision():
     finally:
         env.close()
     assert terminated and info["floor_collision"] and info["collision"]
-    assert reward <= -envs.core.COLLISION_PENALTY
+    assert reward <= -taskstack.envs.core.COLLISION_PENALTY
     assert floor <= 0.0
     assert reader.contacts == 0 and reader.ratio <= SPEED_RATIO_BOUND
 
@@ -187,7 +187,7 @@ def test_floor_distance_counts_only_the_moving_links_and_is_bounded_by_their_box
     welded to the base never count (the UR5's base sits 4 mm into the floor); nothing within the search radius
     gives the radius back."""
     import taskstack as ts
-    from envs.world import PyBulletWorld
+    from taskstack.envs.world import PyBulletWorld
 
     model = ts.load_robot(robot)
     world = PyBulletWorld(model)
@@ -196,7 +196,7 @@ def test_floor_distance_counts_only_the_moving_links_and_is_bounded_by_their_box
         fixed = [j for j in range(-1, pybullet.getNumJoints(world.body, physicsClientId=cid))
                  if j not in world.moving_links]
         assert fixed and world.moving_links
-        world.reset(np.asarray(envs.scenes.ROBOT_SETUPS[robot].q0))
+        world.reset(np.asarray(taskstack.envs.scenes.ROBOT_SETUPS[robot].q0))
         assert 0.0 < world.floor_distance(1.0) < 1.0
         assert world.floor_distance(1e-3) == 1e-3
         for _ in range(20):

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 pybullet = pytest.importorskip("pybullet")
-import envs  # noqa: E402  (registers the ids)
-from envs.core import COLLISION_PENALTY, GAZE_WEIGHT, SAFETY_DISTANCE  # noqa: E402
+from taskstack import envs  # noqa: E402  (registers the ids)
+from taskstack.envs.core import COLLISION_PENALTY, GAZE_WEIGHT, SAFETY_DISTANCE  # noqa: E402
 
 IDS = list(envs.ENV_IDS)
 AVOID_IDS = ["TaskStack/ReachGazeAvoid-v0", "TaskStack/ReachGazeAvoidMoving-v0"]
@@ -108,7 +108,7 @@ def test_avoid_goals_are_reachable_and_the_panel_stands_between(robot):
     """Avoid scenes on 200 seeds: goals inside the workspace box and well within the arm's reach (the
     UR5's on its −y side only), the panel's centre between the start and the goal along ``lateral``."""
     import taskstack as ts
-    from envs.scenes import ROBOT_SETUPS, SCENARIOS, sample_scene
+    from taskstack.envs.scenes import ROBOT_SETUPS, SCENARIOS, sample_scene
 
     setup = ROBOT_SETUPS[robot]
     model = ts.load_robot(robot)
@@ -225,13 +225,13 @@ def test_episodes_truncate_at_the_time_limit():
 
 
 def test_make_with_the_module_prefix_imports_envs_itself():
-    """gym.make("envs:TaskStack/ReachGazeAvoid-v0") works in a fresh interpreter that never imported envs,
-    and `import envs` alone loads neither PyBullet nor a robot model."""
+    """gym.make("taskstack.envs:TaskStack/ReachGazeAvoid-v0") works in a fresh interpreter that never imported envs,
+    and `from taskstack import envs` alone loads neither PyBullet nor a robot model."""
     import subprocess
     import sys
 
-    code = ("import sys, gymnasium as gym; import envs; assert 'pybullet' not in sys.modules; "
-            "e = gym.make('envs:TaskStack/ReachGazeAvoid-v0'); assert e.spec.max_episode_steps == 50; "
+    code = ("import sys, gymnasium as gym; from taskstack import envs; assert 'pybullet' not in sys.modules; "
+            "e = gym.make('taskstack.envs:TaskStack/ReachGazeAvoid-v0'); assert e.spec.max_episode_steps == 50; "
             "e.close(); print('ok')")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and "ok" in out.stdout, out.stderr
@@ -316,7 +316,7 @@ def test_position_control_option_also_reaches():
 
 def test_joint_action_mode_bypasses_the_qp_with_bounded_joint_targets():
     """The joint baseline: Δq target per step bounded by JOINT_STEP, targets inside the URDF limits, no QP."""
-    from envs.core import JOINT_STEP
+    from taskstack.envs.core import JOINT_STEP
 
     env = _make("TaskStack/ReachGazeAvoid-v0", action_mode="joint")
     try:
@@ -376,7 +376,7 @@ def test_switch_scores_select_the_phase_and_the_switch_is_logged():
 
 
 def test_goal_offset_references_aim_at_the_goal_with_the_zero_action_and_stay_in_the_box():
-    from envs.core import REFERENCE_OFFSET
+    from taskstack.envs.core import REFERENCE_OFFSET
 
     env = _make("TaskStack/ReachGazeAvoid-v0", reference="goal_offset")
     try:
@@ -398,7 +398,7 @@ def test_goal_offset_references_aim_at_the_goal_with_the_zero_action_and_stay_in
 
 
 def test_the_scripted_policy_drives_the_goal_offset_references_too():
-    from policies.scripted import ScriptedPolicy
+    from taskstack.policies.scripted import ScriptedPolicy
 
     env = _make("TaskStack/ReachGazeAvoid-v0", reference="goal_offset")
     policy = ScriptedPolicy(env)
@@ -416,7 +416,7 @@ def test_the_scripted_policy_drives_the_goal_offset_references_too():
 
 
 def test_gaze_offset_moves_the_gaze_target():
-    from envs.core import GAZE_OFFSET
+    from taskstack.envs.core import GAZE_OFFSET
 
     env = _make("TaskStack/ReachGaze-v0")
     try:
@@ -473,7 +473,7 @@ def test_a_reference_sent_straight_to_the_goal_gets_stuck_behind_the_panel(env_i
 def test_the_scripted_route_over_the_panel_succeeds_without_collision(env_id, robot):
     """ScriptedPolicy (via points above the panel, then the goal) succeeds on fixed seeds, keeps d_s within
     15 mm (the moving panel pushes into the arm), never collides, and tracking stays within the bound."""
-    from policies.scripted import ScriptedPolicy
+    from taskstack.policies.scripted import ScriptedPolicy
 
     env = _make(env_id, robot=robot)
     policy = ScriptedPolicy(env)
@@ -548,7 +548,7 @@ def test_sync_vector_env_with_two_envs():
 
 
 def _make_avoid():
-    import envs  # noqa: F401  (registers the ids in the worker process)
+    from taskstack import envs  # noqa: F401  (registers the ids in the worker process)
 
     return gym.make("TaskStack/ReachGazeAvoid-v0")
 
@@ -579,7 +579,7 @@ def test_assets_load_from_an_installed_non_editable_package(tmp_path):
                             "--target", str(target), "--quiet", str(repo)],
                            capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert build.returncode == 0, build.stderr
-    code = ("import envs, taskstack, gymnasium as gym, numpy as np\n"
+    code = ("import taskstack, gymnasium as gym, numpy as np\nfrom taskstack import envs\n"
             f"assert envs.__file__.startswith({str(target)!r}), envs.__file__\n"
             "for env_id in envs.ENV_IDS:\n"
             "    e = gym.make(env_id, render_mode='rgb_array'); obs, _ = e.reset(seed=0)\n"

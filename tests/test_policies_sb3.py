@@ -22,10 +22,10 @@ pytest.importorskip("pybullet")
 torch = pytest.importorskip("torch")
 pytest.importorskip("stable_baselines3")
 
-import envs  # noqa: E402,F401  (registers the ids)
-from policies.evaluation import RandomPolicy, evaluate_policy, resolve_env_id  # noqa: E402
-from policies.scripted import ScriptedPolicy  # noqa: E402
-from policies.sb3 import load_model, make_vec_env, read_config, train  # noqa: E402
+from taskstack import envs  # noqa: E402,F401  (registers the ids)
+from taskstack.policies.evaluation import RandomPolicy, evaluate_policy, resolve_env_id  # noqa: E402
+from taskstack.policies.scripted import ScriptedPolicy  # noqa: E402
+from taskstack.policies.sb3 import load_model, make_vec_env, read_config, train  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG_KEYS = {"algo", "env_id", "env_kwargs", "hyperparams", "seed", "n_envs", "total_timesteps", "versions",
@@ -62,7 +62,7 @@ def _check_action(model, obs: dict, space: gym.spaces.Box) -> np.ndarray:
 def test_resolve_env_id():
     assert resolve_env_id("ReachGazeAvoid-v0") == "TaskStack/ReachGazeAvoid-v0"
     assert resolve_env_id("TaskStack/Reach-v0") == "TaskStack/Reach-v0"
-    assert resolve_env_id("envs:TaskStack/Reach-v0") == "envs:TaskStack/Reach-v0"
+    assert resolve_env_id("taskstack.envs:TaskStack/Reach-v0") == "taskstack.envs:TaskStack/Reach-v0"
 
 
 def test_ppo_smoke_train_save_load(tmp_path):
@@ -207,7 +207,7 @@ def test_evaluate_cli_records_the_first_episode_as_a_gif(tmp_path):
 
 
 def test_record_episode_needs_an_rgb_array_env():
-    from policies.evaluation import record_episode
+    from taskstack.policies.evaluation import record_episode
 
     env = gym.make("TaskStack/Reach-v0")
     try:
@@ -220,7 +220,7 @@ def test_record_episode_needs_an_rgb_array_env():
 def test_env_kwargs_option_parses_literals_and_rejects_bad_items():
     import argparse
 
-    from policies.evaluation import add_env_arguments, env_kwargs_from_args
+    from taskstack.policies.evaluation import add_env_arguments, env_kwargs_from_args
 
     parser = argparse.ArgumentParser()
     add_env_arguments(parser)
@@ -271,7 +271,7 @@ def test_default_hyperparams_and_overrides():
     from stable_baselines3 import HerReplayBuffer
     from stable_baselines3.common.buffers import DictReplayBuffer
 
-    from policies.sb3 import PPO_ROLLOUT, SAC_DEFAULTS, _resolve_hyperparams
+    from taskstack.policies.sb3 import PPO_ROLLOUT, SAC_DEFAULTS, _resolve_hyperparams
 
     ppo = _resolve_hyperparams("ppo", {}, n_envs=2)
     assert ppo["policy"] == "MultiInputPolicy" and ppo["n_steps"] * 2 == PPO_ROLLOUT  # same update for any n_envs

@@ -13,7 +13,7 @@ import taskstack as ts
 from taskstack.collision import Obstacle
 
 pybullet = pytest.importorskip("pybullet")
-from envs.world import PyBulletWorld  # noqa: E402
+from taskstack.envs.world import PyBulletWorld  # noqa: E402
 
 LINKS = {"panda": ["panda_link2", "panda_link5", "panda_hand_tcp"], "ur5": ["upper_arm_link", "wrist_2_link", "tool0"]}
 
@@ -120,7 +120,7 @@ def test_bad_input_is_rejected(panda):
 
 
 def test_importing_envs_does_not_start_pybullet():
-    """`import envs` stays cheap: no simulator module, no connection, no URDF parsing."""
+    """`from taskstack import envs` stays cheap: no simulator module, no connection, no URDF parsing."""
     code = "import sys, envs; assert 'pybullet' not in sys.modules, 'pybullet imported'; print('ok')"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr

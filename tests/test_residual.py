@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 pytest.importorskip("pybullet")
-import policies.residual as residual  # noqa: E402  (registers the TaskStackResidual ids)
-from policies.scripted import ScriptedPolicy  # noqa: E402
+from taskstack.policies import residual  # noqa: E402  (registers the TaskStackResidual ids)
+from taskstack.policies.scripted import ScriptedPolicy  # noqa: E402
 
 ID = "TaskStackResidual/ReachGazeAvoid-v0"
 

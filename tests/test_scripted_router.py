@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from policies.scripted import SphereRegion, ViaPointRouter
+from taskstack.policies.scripted import SphereRegion, ViaPointRouter
 
 BALL = SphereRegion(np.array([0.5, 0.0, 0.4]), 0.06)
 HAND = np.array([0.5, -0.3, 0.4])

@@ -35,8 +35,8 @@ def test_the_flagship_model_is_shipped():
 @pytest.mark.parametrize("folder", SHIPPED, ids=[p.name for p in SHIPPED])
 def test_shipped_model_reproduces_its_reported_evaluation(folder):
     pytest.importorskip("stable_baselines3")
-    from policies.evaluation import evaluate_policy, make_env
-    from policies.sb3 import load_model, read_config, set_torch_threads
+    from taskstack.policies.evaluation import evaluate_policy, make_env
+    from taskstack.policies.sb3 import load_model, read_config, set_torch_threads
 
     set_torch_threads(1)
     reported = json.loads((folder / "evaluation.json").read_text())

@@ -24,15 +24,15 @@ import pytest
 
 import ray
 
-import envs  # noqa: F401  (registers the ids)
-from policies import aggregate as agg
-from policies.sb3 import evaluate_run, learning_curve
-from policies.sweep import (CONFIGS, HELD_OUT_SEEDS, SWEEP_ENV, SweepSettings, TrainingConfig, Trial, aggregate_sweep,
+from taskstack import envs  # noqa: F401  (registers the ids)
+from taskstack.policies import aggregate as agg
+from taskstack.policies.sb3 import evaluate_run, learning_curve
+from taskstack.policies.sweep import (CONFIGS, HELD_OUT_SEEDS, SWEEP_ENV, SweepSettings, TrainingConfig, Trial, aggregate_sweep,
                             check_seeds, run_sweep, run_trial, sweep_status, trial_grid, trial_spec, trial_state)
 
 REPO = Path(__file__).resolve().parents[1]
 
-TINY_SAC = TrainingConfig("tiny_sac", "SAC residual (tiny)", "sac", "policies.residual:TaskStackResidual/ReachGazeAvoid-v0",
+TINY_SAC = TrainingConfig("tiny_sac", "SAC residual (tiny)", "sac", "taskstack.policies.residual:TaskStackResidual/ReachGazeAvoid-v0",
                           {}, {"replay_buffer_class": None, "learning_starts": 64, "batch_size": 32,
                                "policy_kwargs": {"net_arch": [16]}}, n_seeds=1)
 TINY_PPO = TrainingConfig("tiny_ppo", "PPO (tiny)", "ppo", SWEEP_ENV, {"action_mode": "references"},

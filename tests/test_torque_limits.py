@@ -7,7 +7,7 @@ import pinocchio as pin
 import pytest
 
 import taskstack as ts
-from envs.torque_limits import TorqueLimits
+from taskstack.envs.torque_limits import TorqueLimits
 
 
 def test_rows_are_the_inverse_dynamics(robot, rng):

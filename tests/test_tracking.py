@@ -8,8 +8,8 @@ import pytest
 import taskstack as ts
 
 pytest.importorskip("pybullet")
-from envs.tracking import ComputedTorque, run_in_pybullet  # noqa: E402
-from envs.world import PyBulletWorld  # noqa: E402
+from taskstack.envs.tracking import ComputedTorque, run_in_pybullet  # noqa: E402
+from taskstack.envs.world import PyBulletWorld  # noqa: E402
 
 Q0 = {"panda": np.array([0.0, -0.4, 0.0, -2.2, 0.0, 1.9, 0.8]), "ur5": np.array([0.0, -1.2, 1.4, -1.5, -1.5, 0.3])}
 
@@ -73,7 +73,7 @@ class _PushPast:
         self.q_hold = np.asarray(q_hold, dtype=float)
 
     def step(self, q, v):
-        from envs.tracking import JointTargetOutput
+        from taskstack.envs.tracking import JointTargetOutput
 
         qdd = 25.0 * (self.q_hold - q) - 10.0 * np.asarray(v)
         qdd[1] = 4.0
@@ -84,7 +84,7 @@ def test_references_do_not_wind_up_past_a_joint_stop(panda):
     """PyBullet stops the joint at its URDF limit: the references restart at the measured state every control
     step, so the tracking error stays at one period's travel (½ q̈ δt²) instead of growing step after step
     (and the PD does not push ever harder into the stop)."""
-    from envs.tracking import TrackedExecution
+    from taskstack.envs.tracking import TrackedExecution
 
     world = PyBulletWorld(panda, floor=False)
     try:
@@ -109,7 +109,7 @@ def test_references_do_not_wind_up_past_a_joint_stop(panda):
 def test_references_are_the_constant_acceleration_motion_of_the_physics_substeps(panda, rng):
     """The references after k substeps equal k steps of PyBullet's semi-implicit Euler with constant q̈
     (``v += h q̈; q += h v``) from the given state, iterated independently here."""
-    from envs.tracking import TrackedExecution
+    from taskstack.envs.tracking import TrackedExecution
 
     world = PyBulletWorld(panda, floor=False, time_step=0.005)
     try:
@@ -132,7 +132,7 @@ def test_references_restart_at_the_measured_state_after_a_disturbance(panda):
     """A disturbance (the state is moved by 0.1 rad and given 1 rad/s) does not leave the references behind: the
     next control period starts from the measured state, and the period ends where its q̈ should have taken the
     arm (tracking error well below the disturbance) — an exact model leaves almost nothing to correct."""
-    from envs.tracking import TrackedExecution
+    from taskstack.envs.tracking import TrackedExecution
 
     stack = ts.TaskStack(panda, [ts.PostureTask(panda, Q0["panda"], kp=25.0)], hard=[ts.JointBounds(panda, 0.05)])
     world = PyBulletWorld(panda, floor=False, time_step=0.005)
