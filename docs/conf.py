@@ -44,7 +44,7 @@ API: dict[str, tuple[str, str, list[str]]] = {
               ["taskstack.tasks", "taskstack.tasks.base", "taskstack.tasks.task_points", "taskstack.tasks.reach",
                "taskstack.tasks.se3", "taskstack.tasks.posture", "taskstack.tasks.gaze"]),
     "inequalities": ("Constraints and inequality terms", "",
-                     ["taskstack.constraints", "taskstack.inequalities"]),
+                     ["taskstack.constraints", "taskstack.inequalities", "taskstack.torque_limits"]),
     "stack": ("Stacks and modes", "Strict hierarchy (1.9) and soft weighting (1.10).",
               ["taskstack.stack", "taskstack.stack.levels", "taskstack.stack.task_stack", "taskstack.controller"]),
     "solvers": ("QP back-ends", "", ["taskstack.solvers", "taskstack.solvers.backends", "taskstack.solvers.certificate"]),

@@ -4,7 +4,6 @@
   taskstack's model, torque or position control, obstacle markers, headless rendering);
 * :mod:`taskstack.envs.tracking` — computed-torque execution of the QP's q̈ from the
   measured state, and the measured joint-limit excess of every physics substep;
-* :mod:`taskstack.envs.torque_limits` — the URDF effort limits as hard rows on q̈;
 * :mod:`taskstack.envs.scenes` — scenarios and per-episode scene sampling (pure numpy);
 * :mod:`taskstack.envs.core` — :class:`~taskstack.envs.core.TaskStackEnv`, every registered id:
   the agent picks references and switches, the QP reaches.

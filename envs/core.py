@@ -23,7 +23,7 @@ the measured state every control step (the motion the QP's bounds were
 computed for); ``control="position"`` hands the references to PyBullet's
 position motors instead. Every stack has two hard terms: the joint bounds
 (:class:`taskstack.JointBounds`: position with braking, velocity,
-acceleration) and the torque limits (:class:`taskstack.envs.torque_limits.TorqueLimits`:
+acceleration) and the torque limits (:class:`taskstack.torque_limits.TorqueLimits`:
 the q̈ the URDF efforts can deliver).
 
 **Action** (``action_mode="references"``, the default): a flat
@@ -110,12 +110,12 @@ import pinocchio as pin
 from gymnasium import spaces
 
 import taskstack as ts
+from taskstack.solvers import check_solver
 from taskstack.collision import CollisionDistance, Obstacle
-from taskstack.solvers import QPBackend
 
 from .scenes import ROBOT_SETUPS, SCENARIOS, SceneSample, panel_size, sample_scene
 from .tracking import CONTROL_MODES, JointTargetController, LimitExcess, TrackedExecution, substep_position_gap
-from .torque_limits import TorqueLimits
+from taskstack import TorqueLimits
 from .world import PyBulletWorld
 
 ACTION_MODES = ("references", "joint")
@@ -233,23 +233,6 @@ def _check_render_size(render_size) -> tuple[int, int]:
     return int(width), int(height)
 
 
-def _check_solver(solver):
-    """A back-end name of :func:`taskstack.available_solvers` or a :class:`taskstack.solvers.backends.QPBackend`.
-
-    Raises:
-        taskstack.UnknownSolverError: an unknown name (the message lists the available ones).
-        TypeError: neither a name nor a back-end.
-    """
-    if isinstance(solver, QPBackend):
-        return solver
-    if not isinstance(solver, str):
-        raise TypeError(f"solver must be a back-end name or a QPBackend, got {solver!r}")
-    choices = ts.available_solvers()
-    if solver not in choices:
-        raise ts.UnknownSolverError(solver, choices)
-    return solver
-
-
 def floor_links(robot) -> list[str]:
     """The links of ``robot`` whose capsules keep off the floor: those with a collision shape whose parent joint
     is the third or later. The base and the first link turn about the vertical at a fixed height; the second
@@ -332,7 +315,8 @@ class TaskStackEnv(gym.Env):
             # Checked here too (TrackedExecution does): before a PyBullet client is opened for nothing.
             raise ValueError(f"control_dt={control_dt} s must be a multiple of physics_dt={physics_dt} s")
         render_size = _check_render_size(render_size)
-        self.solver = _check_solver(solver)
+        check_solver(solver)
+        self.solver = solver
         self.scenario = SCENARIOS[scenario]
         self.setup = ROBOT_SETUPS[robot]
         self.robot_name = robot

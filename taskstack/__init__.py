@@ -60,6 +60,7 @@ from .switching import (
     TimeElapsed,
     Transition,
 )
+from .torque_limits import TorqueLimits
 from .simulation import TaskLog, Trajectory, frame_poses, integrate, simulate
 from .solvers import DEFAULT_SOLVER, Certificate, QPBackend, QPResult, SolveStatus, available_solvers, make_backend
 from .tasks import (

@@ -7,7 +7,7 @@ import pinocchio as pin
 import pytest
 
 import taskstack as ts
-from taskstack.envs.torque_limits import TorqueLimits
+from taskstack import TorqueLimits
 
 
 def test_rows_are_the_inverse_dynamics(robot, rng):

@@ -648,13 +648,13 @@ def check_solver(solver) -> None:
 
     Raises:
         UnknownSolverError: a name that is not an available solver.
-        InvalidParameterError: neither a name nor a :class:`QPBackend`.
+        TypeError: neither a name nor a :class:`QPBackend`.
     """
     if isinstance(solver, QPBackend):
         return
     if not isinstance(solver, str):
-        raise InvalidParameterError(f"solver must be a back-end name or a QPBackend, got {solver!r}; "
-                                    f"valid names: {', '.join(available_solvers())}")
+        raise TypeError(f"solver must be a back-end name or a QPBackend, got {solver!r}; "
+                        f"valid names: {', '.join(available_solvers())}")
     if solver not in _NATIVE and solver not in available_solvers():
         raise UnknownSolverError(solver, available_solvers())
 
@@ -665,7 +665,7 @@ def make_backend(solver: str | QPBackend = DEFAULT_SOLVER, **settings) -> QPBack
 
     Raises:
         UnknownSolverError: the name is not an installed solver.
-        InvalidParameterError: neither a name nor a back-end.
+        TypeError: neither a name nor a back-end.
     """
     if isinstance(solver, QPBackend):
         return solver

@@ -1,6 +1,6 @@
 """Joint torque limits as rows on q̈: the QP only commands accelerations the motors can deliver.
 
-The computed-torque execution (:mod:`taskstack.envs.tracking`) applies
+The computed-torque execution (:mod:`taskstack.envs.tracking`, for instance) applies
 ``τ = M(q) q̈ + h(q, v)`` (N·m; M the joint-space inertia, h the Coriolis,
 centrifugal and gravity torques, from the same URDF as PyBullet's model), and
 PyBullet's world clips τ to the URDF effort limits. A q̈ inside the joint
@@ -17,8 +17,8 @@ adversarial actions). :class:`TorqueLimits` hands the QP the rows::
 with ``s < 1`` the share of each limit the QP may use; the rest is left for
 the execution's joint PD, which corrects what the model misses.
 
-The term is generic (it only needs the robot model); it lives here because
-the effort clipping it answers is the simulated world's.
+The environments (:mod:`taskstack.envs`) make it a hard term of every stack, because their simulated
+world clips torques the way a real drive does.
 """
 
 from __future__ import annotations
@@ -26,9 +26,10 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from taskstack import InequalityTerm, LinearInequality
-from taskstack._validation import as_scalar
-from taskstack.exceptions import InvalidParameterError
+from ._validation import as_scalar
+from .constraints import LinearInequality
+from .exceptions import InvalidParameterError
+from .inequalities import InequalityTerm
 
 __all__ = ["TorqueLimits"]
 
