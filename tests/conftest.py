@@ -6,6 +6,14 @@ import numpy as np
 import pytest
 
 import taskstack as ts
+from taskstack.precompile import precompile
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels() -> None:
+    """Compile the kernels once, in parallel, before the first test (a no-op when this machine has them):
+    on a fresh machine the suite would otherwise compile them one after the other inside its tests."""
+    precompile(progress=True)
 
 
 @pytest.fixture(scope="session")
