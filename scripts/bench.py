@@ -410,6 +410,9 @@ def print_table(doc: dict) -> None:
 def main(argv: Sequence[str] | None = None) -> dict:
     """Run the benchmark; returns the JSON document (``setup``, ``params``, ``peers``, ``cases[name]``)."""
     args = parse_args(argv)
+    from taskstack.precompile import precompile
+
+    precompile()  # compile before timing (stderr; a no-op once done on this machine)
     if args.compare:
         _require_pink()
     names = list(dict.fromkeys(args.case or CASES))

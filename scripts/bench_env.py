@@ -297,6 +297,9 @@ def print_table(doc: dict) -> None:
 def main(argv: Sequence[str] | None = None) -> dict:
     """Run the benchmark; returns the JSON document (``setup``, ``params``, ``results[id][config]``)."""
     args = parse_args(argv)
+    from taskstack.precompile import precompile
+
+    precompile()  # compile before timing (stderr; a no-op once done on this machine)
     with quiet_native_output(1, 2):  # an import: its only output is PyBullet's build-time banner
         import pybullet  # noqa: F401
     if args.compare:

@@ -84,6 +84,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.episodes < 1:
         raise SystemExit("--episodes must be >= 1")
+    from taskstack.precompile import precompile
+
+    precompile()  # once per machine: the kernels in parallel, with progress (a no-op afterwards)
     from taskstack.policies.evaluation import RandomPolicy, env_kwargs_from_args, evaluate_policy, make_env, resolve_env_id
 
     try:

@@ -109,6 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from taskstack.precompile import precompile
+
+    precompile()  # once per machine: the kernels in parallel, with progress (a no-op afterwards)
     from taskstack.policies.evaluation import env_kwargs_from_args, resolve_env_id
     from taskstack.policies.sb3 import train
 
