@@ -111,6 +111,37 @@ class _Layout(NamedTuple):
     own_level: np.ndarray
 
 
+class _Step(NamedTuple):
+    """One step's inputs to the level loop and the reports: the rows, the box of the hard bounds
+    ``(lower, upper, n_terms)`` or None, the levels' finiteness, the terms by name, the mode."""
+
+    problem: _Problem
+    box: tuple | None
+    finite: list
+    terms: dict
+    ineqs: dict
+    mode: str
+
+
+class _Outcome(NamedTuple):
+    """What the level loop produced: the projected q̈, the violation the projection removed and whether it was
+    rounding, the compiled report (3, K) and per-own-row slack, the levels' squared residuals, and per level
+    the external back-end's result (None where the compiled step settled it)."""
+
+    x: np.ndarray | None
+    violation: float
+    rounding: bool
+    report: np.ndarray
+    slack: np.ndarray
+    squared: np.ndarray
+    external: list
+
+    @classmethod
+    def empty(cls, n_levels: int, n_own: int, n_reported: int) -> "_Outcome":
+        return cls(None, 0.0, True, np.zeros((3, n_levels), dtype=np.int64), np.zeros(n_own),
+                   np.empty(n_reported), [None] * n_levels)
+
+
 class TaskStack:
     """Prioritized task stack on one robot; ``step`` solves it in strict or soft mode.
 
@@ -265,7 +296,8 @@ class TaskStack:
                 finite[k] = False
         problem = self._strict_problem(own, hard, finite) if mode == "strict" else \
             self._soft_problem(own, hard, finite)
-        return self._run(problem, mode, box, finite, terms, ineqs)
+        step = _Step(problem, box, finite, terms, ineqs, mode)
+        return self._output(step, self._run(step))
 
     # ----------------------------------------------------------- the rows of a step
     def _plan(self, terms_by_level) -> None:
@@ -403,40 +435,34 @@ class TaskStack:
         return _Problem(B, r, G, h, w, hard, layout, own_level)
 
     # ----------------------------------------------------------- the level loop
-    def _run(self, problem: _Problem, mode: str, box, finite, terms, ineqs) -> StackOutput:
+    def _run(self, step: "_Step") -> "_Outcome":
         """Levels through the compiled step; a level it cannot settle goes to its back-end's methods."""
+        problem = step.problem
         layout = problem.layout
         n_levels = layout.shape[0]
-        backends = self._level_backends(mode, n_levels)
+        backends = self._level_backends(step.mode, n_levels)
         compiled = self._compiled
-        report = np.zeros((3, n_levels), dtype=np.int64)
-        slack = np.zeros(problem.G.shape[0])
-        squared = np.empty(len(self.levels))
+        out = _Outcome.empty(n_levels, problem.G.shape[0], len(self.levels))
         hard = problem.hard
-        box_lo, box_hi, n_box = box if box is not None else (_EMPTY, _EMPTY, 0)
+        box_lo, box_hi, n_box = step.box if step.box is not None else (_EMPTY, _EMPTY, 0)
         x_hat, Z, LG, Lh, widen = self._x0, self._eye, self._no_rows, _EMPTY, False
         k, stage = 0, int(layout[0, K.L_ENTRY])
-        statuses = methods = fallbacks = None
         while True:
             k, stage, x_hat, Z, LG, Lh, widen, x, violation, rounding = K.run(
                 problem.B, problem.r, problem.G, problem.h, problem.w, hard.C, hard.lower, hard.upper, layout,
                 self.epsilon, self.rank_tol, INF, self._max_iter, compiled, x_hat, Z, LG, Lh, widen, k, stage,
-                report, slack, box_lo, box_hi, n_box, self._B, self._r, self._level_rows, squared)
+                out.report, out.slack, box_lo, box_hi, n_box, self._B, self._r, self._level_rows, out.squared)
             if k == n_levels:
-                break
-            if statuses is None:
-                statuses, methods, fallbacks = [SolveStatus.OPTIMAL] * n_levels, [""] * n_levels, [0] * n_levels
+                return out._replace(x=x, violation=violation, rounding=rounding)
             state = K.State(x_hat, Z, LG, Lh, widen)
-            res, state = self._external(problem, state, k, stage, backends[k], compiled, report, slack)
+            res, state = self._external(problem, state, k, stage, backends[k], compiled, out)
             x_hat, Z, LG, Lh, widen = state
             if res is None:  # the stage's rows cannot hold as hard rows: its slack decides
                 stage = K.SLACK
                 continue
-            statuses[k], methods[k], fallbacks[k] = res.status, res.method, res.fallbacks
+            out.external[k] = res
             k += 1
             stage = int(layout[k, K.L_ENTRY]) if k < n_levels else K.HARD
-        return self._output(x, violation, rounding, report, slack, squared, statuses, methods, fallbacks, problem,
-                            finite, terms, ineqs, mode)
 
     def _level_backends(self, mode: str, n_levels: int) -> list[QPBackend]:
         """One persistent back-end per strict level (warm starts stay meaningful), one for the soft QP; sets
@@ -449,8 +475,8 @@ class TaskStack:
             self._level_backend_list, self._backend_key = backends, key
         return self._level_backend_list
 
-    def _external(self, problem: _Problem, state, k: int, stage: int, backend: QPBackend, compiled: bool, report,
-                  slack) -> tuple[QPResult | None, K.State]:
+    def _external(self, problem: _Problem, state, k: int, stage: int, backend: QPBackend, compiled: bool,
+                  out: "_Outcome") -> tuple[QPResult | None, K.State]:
         """Level k's stage through ``backend.solve`` (after the compiled method, if that one failed).
 
         Returns ``(result, state)``: the result that settled (or failed to settle) the level, and the state
@@ -472,7 +498,7 @@ class TaskStack:
         res = backend.solve(H, g, None, None, rows, lo, hi, validate=False, start=1 if compiled else 0)
         if res.ok:
             method = K.M_CLOSED if res.method == "closed_form" else K.M_EXTERNAL
-            rep = K.Report(report[0], report[1], report[2], slack)
+            rep = K.Report(out.report[0], out.report[1], out.report[2], out.slack)
             applied, new_state = K.finish_level(tasks, own, problem.hard, state, k, stage, res.x, res.duals,
                                                 bool(layout[k, K.L_LOCK]), method, settings, rep)
             if applied:
@@ -482,40 +508,37 @@ class TaskStack:
             return None, state  # no method settled the hard-first QP: the slack QP decides
         return res, state
 
-    def _output(self, x, box_violation, rounding, report, slack, squared, statuses, methods, fallbacks, problem,
-                finite, terms, ineqs, mode) -> StackOutput:
-        sq = squared.tolist()
+    def _output(self, step: "_Step", out: "_Outcome") -> StackOutput:
+        """The step's :class:`StackOutput`: a :class:`LevelReport` per level from the compiled report and the
+        external results, the statistics counted."""
         n_levels = len(self.levels)
-        if slack.size:
+        level_slack = [0.0] * n_levels
+        if out.slack.size:
             per_level = np.zeros(n_levels)
-            np.maximum.at(per_level, problem.own_level, slack)
+            np.maximum.at(per_level, step.problem.own_level, out.slack)
             level_slack = per_level.tolist()
-        else:
-            level_slack = [0.0] * n_levels
-        codes, method_codes, free = report.tolist()
-        strict = mode == "strict"
+        sq = out.squared.tolist()
+        codes, method_codes, free = out.report.tolist()
+        strict = step.mode == "strict"
         optimal = SolveStatus.OPTIMAL
         reports = []
         status = optimal
         for k, lvl in enumerate(self.levels):
             j = k if strict else 0
-            if statuses is None:
-                lvl_status, method, n_fallbacks = optimal, _METHODS[method_codes[j]], 0
-            else:
-                lvl_status, n_fallbacks = statuses[j], fallbacks[j]
-                method = methods[j] or _METHODS[method_codes[j]]
+            res = out.external[j]
+            lvl_status = optimal if res is None else res.status
+            method = _METHODS[method_codes[j]] if res is None or not res.method else res.method
             sq_k = sq[k]
-            if codes[j] == K.SKIPPED or not finite[k]:
+            if codes[j] == K.SKIPPED or not step.finite[k]:
                 lvl_status, method, sq_k = SolveStatus.NON_FINITE_INPUT, "none", math.nan
             reports.append(LevelReport(lvl.name, lvl_status, math.sqrt(sq_k), level_slack[k], 0.5 * sq_k,
-                                       free[j] if strict else self.nv, method, n_fallbacks))
+                                       free[j] if strict else self.nv, method, 0 if res is None else res.fallbacks))
             if lvl_status is not optimal:
                 if status is optimal:
                     status = lvl_status
                 if lvl_status is not SolveStatus.NON_FINITE_INPUT and (strict or k == 0):
                     self.statistics.failures += 1
-        if fallbacks is not None:
-            self.statistics.fallbacks += sum(fallbacks)
-        if status is optimal and not rounding:
+        self.statistics.fallbacks += sum(res.fallbacks for res in out.external if res is not None)
+        if status is optimal and not out.rounding:
             status = SolveStatus.UNCERTIFIED  # the projection removed more than rounding
-        return StackOutput(x, status, reports, terms, ineqs, mode, box_violation)
+        return StackOutput(out.x, status, reports, step.terms, step.ineqs, step.mode, out.violation)
