@@ -123,23 +123,21 @@ class _Step(NamedTuple):
     mode: str
 
 
-class _Outcome(NamedTuple):
+class _Outcome:
     """What the level loop produced: the projected q̈, the violation the projection removed and whether it was
     rounding, the compiled report (3, K) and per-own-row slack, the levels' squared residuals, and per level
-    the external back-end's result (None where the compiled step settled it)."""
+    the external back-end's result (None where the compiled step settled it; ``external`` is None when the
+    compiled step settled every level)."""
 
-    x: np.ndarray | None
-    violation: float
-    rounding: bool
-    report: np.ndarray
-    slack: np.ndarray
-    squared: np.ndarray
-    external: list
+    __slots__ = ("x", "violation", "rounding", "report", "slack", "squared", "external")
 
-    @classmethod
-    def empty(cls, n_levels: int, n_own: int, n_reported: int) -> "_Outcome":
-        return cls(None, 0.0, True, np.zeros((3, n_levels), dtype=np.int64), np.zeros(n_own),
-                   np.empty(n_reported), [None] * n_levels)
+    def __init__(self, n_levels: int, n_own: int, n_reported: int):
+        self.x: np.ndarray | None = None
+        self.violation, self.rounding = 0.0, True
+        self.report = np.zeros((3, n_levels), dtype=np.int64)
+        self.slack = np.zeros(n_own)
+        self.squared = np.empty(n_reported)
+        self.external: list | None = None
 
 
 class TaskStack:
@@ -442,7 +440,7 @@ class TaskStack:
         n_levels = layout.shape[0]
         backends = self._level_backends(step.mode, n_levels)
         compiled = self._compiled
-        out = _Outcome.empty(n_levels, problem.G.shape[0], len(self.levels))
+        out = _Outcome(n_levels, problem.G.shape[0], len(self.levels))
         hard = problem.hard
         box_lo, box_hi, n_box = step.box if step.box is not None else (_EMPTY, _EMPTY, 0)
         x_hat, Z, LG, Lh, widen = self._x0, self._eye, self._no_rows, _EMPTY, False
@@ -453,13 +451,16 @@ class TaskStack:
                 self.epsilon, self.rank_tol, INF, self._max_iter, compiled, x_hat, Z, LG, Lh, widen, k, stage,
                 out.report, out.slack, box_lo, box_hi, n_box, self._B, self._r, self._level_rows, out.squared)
             if k == n_levels:
-                return out._replace(x=x, violation=violation, rounding=rounding)
+                out.x, out.violation, out.rounding = x, violation, rounding
+                return out
             state = K.State(x_hat, Z, LG, Lh, widen)
             res, state = self._external(problem, state, k, stage, backends[k], compiled, out)
             x_hat, Z, LG, Lh, widen = state
             if res is None:  # the stage's rows cannot hold as hard rows: its slack decides
                 stage = K.SLACK
                 continue
+            if out.external is None:
+                out.external = [None] * n_levels
             out.external[k] = res
             k += 1
             stage = int(layout[k, K.L_ENTRY]) if k < n_levels else K.HARD
@@ -523,9 +524,10 @@ class TaskStack:
         optimal = SolveStatus.OPTIMAL
         reports = []
         status = optimal
+        external = out.external
         for k, lvl in enumerate(self.levels):
             j = k if strict else 0
-            res = out.external[j]
+            res = None if external is None else external[j]
             lvl_status = optimal if res is None else res.status
             method = _METHODS[method_codes[j]] if res is None or not res.method else res.method
             sq_k = sq[k]
@@ -538,7 +540,8 @@ class TaskStack:
                     status = lvl_status
                 if lvl_status is not SolveStatus.NON_FINITE_INPUT and (strict or k == 0):
                     self.statistics.failures += 1
-        self.statistics.fallbacks += sum(res.fallbacks for res in out.external if res is not None)
+        if external is not None:
+            self.statistics.fallbacks += sum(res.fallbacks for res in external if res is not None)
         if status is optimal and not out.rounding:
             status = SolveStatus.UNCERTIFIED  # the projection removed more than rounding
         return StackOutput(out.x, status, reports, step.terms, step.ineqs, step.mode, out.violation)
