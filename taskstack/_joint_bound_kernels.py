@@ -10,7 +10,7 @@ from numba import njit
 
 @njit(cache=True, nogil=True)
 def joint_acceleration_bounds(qj, v, q_min, q_max, v_max, a_max, dt):
-    """Bounds ``lower ≤ q̈ ≤ upper`` (rad/s²) for semi-implicit Euler with braking (DESIGN.md 2.5).
+    """Bounds ``lower ≤ q̈ ≤ upper`` (rad/s²) for semi-implicit Euler with braking (docs/design.md#design-joint-bounds).
 
     Per joint, with ``v⁺ = v + δt q̈`` and ``q⁺ = q + δt v⁺``: ``|q̈| ≤ a``,
     ``|v⁺| ≤ v_max`` and the viability bound

@@ -2,10 +2,10 @@
 
 An inequality term is a hard constraint (level 0, holds in every QP) or an
 inequality task at a level of the strict hierarchy, where it gets a slack
-(DESIGN.md section 3). Terms here:
+(docs/design.md#design-stack). Terms here:
 
 * :class:`JointBounds` — position (with braking/viability), velocity and
-  acceleration bounds for the semi-implicit Euler integrator (DESIGN.md 2.5);
+  acceleration bounds for the semi-implicit Euler integrator (docs/design.md#design-joint-bounds);
 * :class:`PointHalfSpace` — a point on a robot frame stays on one side of a
   plane (keep the hand above a table), an acceleration-level distance row.
 """
@@ -68,7 +68,7 @@ def _bound_vector(name: str, value, size: int) -> np.ndarray:
 
 
 class JointBounds(InequalityTerm):
-    """Joint position, velocity and acceleration bounds for semi-implicit Euler (DESIGN.md 2.5).
+    """Joint position, velocity and acceleration bounds for semi-implicit Euler (docs/design.md#design-joint-bounds).
 
     With ``v⁺ = v + δt q̈`` and ``q⁺ = q + δt v⁺``, every row bounds q̈ (rad/s²):
 
@@ -170,7 +170,7 @@ class PointHalfSpace(InequalityTerm):
     ``r``) to the plane through ``origin`` with unit normal ``n`` is
     ``d = nᵀ (p − origin)`` (m), with ``ḋ = nᵀ J v`` and ``d̈ = nᵀ (J q̈ + a)``
     (J, a: the point Jacobian and drift of eq. 3.2). The row keeps the
-    second-order barrier of DESIGN.md 2.6::
+    second-order barrier of docs/design.md#design-collision::
 
         d̈ + k_d ḋ + k_p (d − d_s) ≥ 0   ⇔   nᵀJ q̈ ≥ −nᵀa − k_d ḋ − k_p (d − d_s)
 

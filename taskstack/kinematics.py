@@ -8,7 +8,7 @@ terms then ask for the frames they need with :meth:`Kinematics.frame` (body,
 so two tasks on the same frame share the work.
 
 Because FK runs with q̈ = 0, every acceleration read here is the drift
-``J̇ v`` of its representation (DESIGN.md section 1, eq. 2.20).
+``J̇ v`` of its representation (docs/design.md#design-conventions, eq. 2.20).
 """
 
 from __future__ import annotations
@@ -66,6 +66,26 @@ class SpatialFrameState(NamedTuple):
     drift: np.ndarray
 
 
+class CenterOfMassState(NamedTuple):
+    """Centre of mass c of the model's moving bodies at the current (q, v), in the world frame A.
+
+    Pinocchio's convention (``pin.computeTotalMass``): every body a joint carries, with the
+    bodies of locked joints welded to their parent; the fixed base link (``model.inertias[0]``)
+    is not included. On a fixed-base arm this is the arm's CoM, not a whole robot's.
+
+    Attributes:
+        position: ``c`` (m), shape (3,).
+        jacobian: ``J_c = ∂c/∂q`` (m/rad), shape (3, nv), so that ``ċ = J_c v``.
+        velocity: ``ċ = J_c v`` (m/s), shape (3,).
+        drift: ``J̇_c v``, the CoM acceleration at q̈ = 0 (m/s²), shape (3,): ``c̈ = J_c q̈ + J̇_c v``.
+    """
+
+    position: np.ndarray
+    jacobian: np.ndarray
+    velocity: np.ndarray
+    drift: np.ndarray
+
+
 class Kinematics:
     """Per-step kinematics buffer of one Pinocchio model.
 
@@ -87,6 +107,7 @@ class Kinematics:
         self._zero_a = np.zeros(model.nv)
         self._frames: dict[int, FrameState] = {}
         self._spatial: dict[int, SpatialFrameState] = {}
+        self._com: CenterOfMassState | None = None
         self.update_count = 0
         self._valid = False
         self._dJ_valid = False
@@ -108,6 +129,7 @@ class Kinematics:
         pin.computeJointJacobians(self.model, self.data)
         self._frames.clear()
         self._spatial.clear()
+        self._com = None
         self._dJ_valid = False
         self.update_count += 1
         self._valid = True
@@ -128,6 +150,23 @@ class Kinematics:
             pin.computeJointJacobiansTimeVariation(self.model, self.data, self.q, self.v)
             self._dJ_valid = True
         return self.data.dJ
+
+    def center_of_mass(self) -> CenterOfMassState:
+        """Position, Jacobian, velocity and drift of the centre of mass (computed once per update).
+
+        From this update's forward kinematics and joint Jacobians, without another pass over the
+        configuration: ``pin.centerOfMass`` at the acceleration level (q̈ = 0, so ``data.acom``
+        is the drift) and ``pin.jacobianCenterOfMass`` on ``data.J``.
+        """
+        state = self._com
+        if state is None:
+            self._check()
+            model, data = self.model, self.data
+            pin.centerOfMass(model, data, pin.KinematicLevel.ACCELERATION, False)
+            jacobian = pin.jacobianCenterOfMass(model, data, False).copy()
+            state = self._com = CenterOfMassState(data.com[0].copy(), jacobian, data.vcom[0].copy(),
+                                                  data.acom[0].copy())
+        return state
 
     def frame(self, frame_id: int) -> FrameState:
         """Body (``pin.LOCAL``) kinematics of frame ``frame_id`` (computed once per update)."""

@@ -1,4 +1,4 @@
-"""Kinematic simulation: the joints as double integrators (DESIGN.md section 1).
+"""Kinematic simulation: the joints as double integrators (docs/design.md#design-conventions).
 
 Semi-implicit Euler, the integrator every bound in taskstack is derived for::
 

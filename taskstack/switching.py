@@ -1,4 +1,4 @@
-"""Switching between phases of a task stack (DESIGN.md section 3, "Switching"; thesis 1.2.3).
+"""Switching between phases of a task stack (docs/design.md#design-stack, "Switching"; thesis 1.2.3).
 
 A *phase* is a :class:`~taskstack.stack.TaskStack`: its active tasks, their
 levels and weights, and its mode. *Transitions* move from one phase to

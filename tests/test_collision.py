@@ -1,4 +1,4 @@
-"""Collision avoidance (DESIGN.md 2.6): shapes, pairs, the distance term, and closed-loop safety.
+"""Collision avoidance (docs/design.md#design-collision): shapes, pairs, the distance term, and closed-loop safety.
 
 This file is the specification of ``taskstack.collision``:
 

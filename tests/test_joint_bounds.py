@@ -1,4 +1,4 @@
-"""Joint bounds as hard rows on q̈ (DESIGN.md 2.5): position with braking (viability), velocity, acceleration.
+"""Joint bounds as hard rows on q̈ (docs/design.md#design-joint-bounds): position with braking (viability), velocity, acceleration.
 
 For the semi-implicit Euler integrator ``v⁺ = v + δt q̈``, ``q⁺ = q + δt v⁺``
 that ``ts.integrate`` implements, the rows are
@@ -62,7 +62,7 @@ def stress_bounds(robot) -> ts.JointBounds:
     ("panda", "daqp"),  # the same run on a back-end that copes with the degenerate lower-level QPs
 ])
 def test_aggressive_random_references_never_violate_bounds_nor_fail_a_solve(request, robot_name, solver):
-    """DESIGN.md 2.5 + 3: 50 000 steps per robot of pose and elbow targets jumping every 0.5 s, k_p = 100.
+    """docs/design.md#design-joint-bounds + 3: 50 000 steps per robot of pose and elbow targets jumping every 0.5 s, k_p = 100.
 
     Strict stack [pose (3 task points), elbow position, posture] with hard
     JointBounds (δt = 0.01 s, a_max = 10 rad/s²). Targets land anywhere in a
@@ -138,7 +138,7 @@ def one_joint_state(robot, bounds, joint, side, room, fraction):
 @settings(deadline=None, max_examples=30)
 @given(case=viable_approach(), joint_choice=st.integers(0, 6))
 def test_worst_case_push_toward_a_limit_stops_the_joint_before_it(ur5, panda, case, joint_choice):
-    """DESIGN.md 2.5 (viability): always taking the most outward q̈ the rows allow, the joint never crosses its limit.
+    """docs/design.md#design-joint-bounds (viability): always taking the most outward q̈ the rows allow, the joint never crosses its limit.
 
     From a viable state near a limit, moving toward it, with the adversarial
     choice ``q̈ = upper`` (``lower`` for the lower limit) at every step of
@@ -163,7 +163,7 @@ def test_worst_case_push_toward_a_limit_stops_the_joint_before_it(ur5, panda, ca
 @settings(deadline=None, max_examples=30)
 @given(case=viable_approach(), joint_choice=st.integers(0, 6))
 def test_stack_pulling_a_joint_past_its_limit_stops_it_at_the_limit(ur5, panda, case, joint_choice):
-    """DESIGN.md 2.5 in a stack: a stiff posture target 1 rad beyond a limit, approached at speed.
+    """docs/design.md#design-joint-bounds in a stack: a stiff posture target 1 rad beyond a limit, approached at speed.
 
     Every solve is OPTIMAL (the bounds never make the QP infeasible from a
     viable state) and the joint never crosses the limit.
@@ -188,7 +188,7 @@ def test_stack_pulling_a_joint_past_its_limit_stops_it_at_the_limit(ur5, panda, 
        beyond=st.floats(0.01, 0.3), fraction=st.floats(0.0, 1.0))
 def test_start_beyond_a_limit_returns_inside_without_a_failed_solve(ur5, panda, robot_name, joint_choice, side, beyond,
                                                                     fraction):
-    """DESIGN.md 2.5: a non-viable start (past a limit, moving further out) is braked and brought back inside.
+    """docs/design.md#design-joint-bounds: a non-viable start (past a limit, moving further out) is braked and brought back inside.
 
     The rows collapse to the most braking admissible acceleration, so every
     solve stays OPTIMAL; the joint is back inside within 2 s and never leaves
@@ -220,7 +220,7 @@ def test_start_beyond_a_limit_returns_inside_without_a_failed_solve(ur5, panda, 
 
 # =========================================================================== where the numbers come from
 def test_default_bounds_are_the_urdf_limits(robot):
-    """DESIGN.md 2.5: position and velocity bounds default to the URDF's; URDFs carry no acceleration limit (10 rad/s²)."""
+    """docs/design.md#design-joint-bounds: position and velocity bounds default to the URDF's; URDFs carry no acceleration limit (10 rad/s²)."""
     bounds = ts.JointBounds(robot, DT)
     model = robot.model
     assert model.nq == robot.nv  # both arms: one coordinate per revolute joint
@@ -231,7 +231,7 @@ def test_default_bounds_are_the_urdf_limits(robot):
 
 
 def test_overridden_limits_replace_the_urdf_ones_in_the_rows(robot):
-    """DESIGN.md 2.5: ``position_lower/upper``, ``velocity_limit``, ``acceleration_limit`` override the URDF.
+    """docs/design.md#design-joint-bounds: ``position_lower/upper``, ``velocity_limit``, ``acceleration_limit`` override the URDF.
 
     The rows obey the overrides: at rest mid-range q̈ is bounded by the given
     acceleration limit; at the given upper position at rest no joint may
@@ -259,7 +259,7 @@ def test_overridden_limits_replace_the_urdf_ones_in_the_rows(robot):
 
 
 def test_position_margin_keeps_the_bounds_inside_the_urdf_limits(robot):
-    """DESIGN.md 2.5: ``position_margin`` shrinks the URDF position range on both sides."""
+    """docs/design.md#design-joint-bounds: ``position_margin`` shrinks the URDF position range on both sides."""
     bounds = ts.JointBounds(robot, DT, position_margin=0.05)
     np.testing.assert_allclose(bounds.q_min, robot.model.lowerPositionLimit + 0.05)
     np.testing.assert_allclose(bounds.q_max, robot.model.upperPositionLimit - 0.05)

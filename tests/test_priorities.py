@@ -1,6 +1,6 @@
 """Priority semantics of the task stack: the strict hierarchy (1.9) and the soft-weighted mode (1.10).
 
-This file is the executable specification of DESIGN.md section 3 ("Modes").
+This file is the executable specification of docs/design.md#design-stack ("Modes").
 The strict hierarchy solves, for k = 1..K,
 
     x_k* = argmin ½‖A_k x − b_k‖²_{W_k} + ½‖s_k‖² + ½ε‖x‖²
@@ -186,7 +186,7 @@ def level_rows(out: ts.StackOutput, tasks) -> tuple[np.ndarray, np.ndarray]:
 @SETTINGS
 @given(data=st.data())
 def test_lower_level_task_never_changes_higher_level_residual(regime, variant, data):
-    """DESIGN.md 3, eq. (1.9): the locks ``A_j x = A_j x_j*`` make every level blind to the levels below it.
+    """docs/design.md#design-stack, eq. (1.9): the locks ``A_j x = A_j x_j*`` make every level blind to the levels below it.
 
     Changing a lower level's target or rows, adding a task to it, or adding a
     new lowest level leaves every higher level's residual ``A_j q̈ − b_j``
@@ -228,7 +228,7 @@ def test_lower_level_task_never_changes_higher_level_residual(regime, variant, d
 @SETTINGS
 @given(data=st.data())
 def test_each_level_reaches_the_least_squares_optimum_restricted_to_the_levels_above(regime, data):
-    """DESIGN.md 3, eq. (1.9): level k's residual is the optimum of ``‖A_k x − b_k‖`` over the solution set above.
+    """docs/design.md#design-stack, eq. (1.9): level k's residual is the optimum of ``‖A_k x − b_k‖`` over the solution set above.
 
     The expected residuals come from the independent nullspace-projection
     solution (thesis Fig. 1.4 construction) with ε → 0; the stack uses a
@@ -245,7 +245,7 @@ def test_each_level_reaches_the_least_squares_optimum_restricted_to_the_levels_a
 
 
 def test_free_dof_report_counts_what_the_levels_above_left(rng):
-    """DESIGN.md 3 (nullspace parametrization): ``free_dof`` of level k is nv minus the rank locked above it."""
+    """docs/design.md#design-stack (nullspace parametrization): ``free_dof`` of level k is nv minus the rank locked above it."""
     nv = 7
     levels = [(A, rng.standard_normal(A.shape[0])) for A in well_conditioned_rows(rng, [2, 3, 4, 1], nv)]
     out = synthetic_stack(nv, levels).solve(NO_KINEMATICS)
@@ -254,7 +254,7 @@ def test_free_dof_report_counts_what_the_levels_above_left(rng):
 
 
 def test_changing_the_elbow_target_never_changes_the_pose_residual(robot):
-    """DESIGN.md 3 on a robot: pose (3 task points, level 1) > elbow position (level 2) > posture (level 3).
+    """docs/design.md#design-stack on a robot: pose (3 task points, level 1) > elbow position (level 2) > posture (level 3).
 
     Moving the elbow target (level 2) leaves the pose task's residual
     ``A_1 q̈ − b_1`` unchanged. On the 7-DoF Panda the elbow still has one DoF
@@ -324,7 +324,7 @@ def test_higher_point_task_is_exact_and_lower_is_its_restricted_optimum(panda, c
 
 @pytest.mark.parametrize("case", ["second_point", "elbow"])
 def test_feasible_stack_without_constraints_is_optimal_with_default_settings(panda, case):
-    """DESIGN.md 3: strict stack of two point tasks, no inequality anywhere, default back-end and ε = 1e-6.
+    """docs/design.md#design-stack: strict stack of two point tasks, no inequality anywhere, default back-end and ε = 1e-6.
 
     Every level's QP is strictly convex (H ⪰ εI) and unconstrained, so every
     level is OPTIMAL — even though H's curvature in the directions no task
@@ -344,7 +344,7 @@ def test_feasible_stack_without_constraints_is_optimal_with_default_settings(pan
 
 # =========================================================================== rank-deficient locks
 def test_rank_deficient_full_rank_lock_does_not_make_later_levels_fail(ur5):
-    """DESIGN.md 3: 9 rows of 3 task points on UR5's 6 joints lock every DoF; the levels after it still solve.
+    """docs/design.md#design-stack: 9 rows of 3 task points on UR5's 6 joints lock every DoF; the levels after it still solve.
 
     The pose level is rank-deficient (rank 6 < 9 rows) and uses all DoF: the
     solve stays OPTIMAL, later levels report ``free_dof = 0`` and cannot move
@@ -366,7 +366,7 @@ def test_rank_deficient_full_rank_lock_does_not_make_later_levels_fail(ur5):
 
 
 def test_levels_after_a_full_rank_level_have_no_free_dof(rng):
-    """DESIGN.md 3: once a level's rows span every DoF, ``dim z = 0`` and every later level reports free_dof = 0."""
+    """docs/design.md#design-stack: once a level's rows span every DoF, ``dim z = 0`` and every later level reports free_dof = 0."""
     nv = 5
     full = rng.standard_normal((nv + 2, nv))  # more rows than DoF, rank nv
     levels = [(rng.standard_normal((2, nv)), rng.standard_normal(2)), (full, rng.standard_normal(nv + 2)),
@@ -378,7 +378,7 @@ def test_levels_after_a_full_rank_level_have_no_free_dof(rng):
 
 # =========================================================================== unreachable higher tasks
 def test_unreachable_higher_task_keeps_its_best_residual_and_lower_levels_use_what_is_left():
-    """DESIGN.md 3: the lock keeps what level 1 *achieved*, not its target.
+    """docs/design.md#design-stack: the lock keeps what level 1 *achieved*, not its target.
 
     Level 1 has rank 1 (rows a and 2a) and a target outside its range: its
     residual is the independent least-squares residual ``‖(I − A A⁺) b‖ > 0``;
@@ -402,7 +402,7 @@ def test_unreachable_higher_task_keeps_its_best_residual_and_lower_levels_use_wh
 
 
 def test_contradictory_weighted_tasks_on_one_level_settle_at_their_weighted_optimum(panda):
-    """DESIGN.md 3 ("each level holds one or more tasks, weighted within the level") with an unreachable level.
+    """docs/design.md#design-stack ("each level holds one or more tasks, weighted within the level") with an unreachable level.
 
     Two position tasks on the same TCP with different targets on level 1,
     weights 1 and 4: the level keeps the weighted least-squares optimum
@@ -433,7 +433,7 @@ def test_contradictory_weighted_tasks_on_one_level_settle_at_their_weighted_opti
 
 # =========================================================================== soft mode
 def test_soft_solution_approaches_the_strict_one_as_the_weight_ratio_vanishes(panda):
-    """DESIGN.md 3: eq. (1.10) with ``level_weights = [1, w]`` tends to eq. (1.9) as w → 0.
+    """docs/design.md#design-stack: eq. (1.10) with ``level_weights = [1, w]`` tends to eq. (1.9) as w → 0.
 
     Level 1: the TCP position; level 2: the conflicting second hand point of
     Fig. 1.4 plus a light posture (so no direction is left to ε alone).
@@ -460,7 +460,7 @@ def test_soft_solution_approaches_the_strict_one_as_the_weight_ratio_vanishes(pa
 
 
 def test_soft_trade_off_moves_monotonically_with_the_weights(panda):
-    """DESIGN.md 3, eq. (1.10): more weight on task 1 gives a smaller task-1 and a larger task-2 residual.
+    """docs/design.md#design-stack, eq. (1.10): more weight on task 1 gives a smaller task-1 and a larger task-2 residual.
 
     Two conflicting TCP targets on two soft levels with level weights
     ``[w, 1]``, w increasing.
@@ -480,7 +480,7 @@ def test_soft_trade_off_moves_monotonically_with_the_weights(panda):
 
 
 def test_one_level_soft_and_strict_are_the_same_problem(panda):
-    """DESIGN.md 3: with a single level, (1.9) and (1.10) are the same QP — including the level's inequalities and hard bounds."""
+    """docs/design.md#design-stack: with a single level, (1.9) and (1.10) are the same QP — including the level's inequalities and hard bounds."""
     q, v = start_state(panda)
     tcp = frame_position(panda, q, "panda_hand_tcp")
     reach = ts.PositionTask(panda, "panda_hand_tcp", tcp + np.array([0.1, 0.1, -0.3]), kp=30.0, name="reach")
@@ -499,7 +499,7 @@ def test_one_level_soft_and_strict_are_the_same_problem(panda):
 
 # =========================================================================== inequalities in the hierarchy
 def test_top_level_half_space_holds_while_a_lower_target_lies_beyond_it(panda):
-    """DESIGN.md 2.6/3: a PointHalfSpace on level 1 keeps the TCP above ``z = z0 + d_s``; level 2 reaches below.
+    """docs/design.md#design-collision/3: a PointHalfSpace on level 1 keeps the TCP above ``z = z0 + d_s``; level 2 reaches below.
 
     In a 3 s kinematic simulation the distance never drops below the safety
     distance (−1 mm), every step is OPTIMAL, and the TCP ends at the target's
@@ -561,7 +561,7 @@ def test_compiled_level_path_and_an_external_solver_give_the_same_hierarchy(pand
 
 
 def test_level_report_residual_and_cost_are_those_of_the_levels_weighted_tasks(panda):
-    """StackOutput.levels (DESIGN.md 3, "every solve reports a status"): per level, status, ``‖M_k q̈ − r_k‖`` and ``½‖·‖²``.
+    """StackOutput.levels (docs/design.md#design-stack, "every solve reports a status"): per level, status, ``‖M_k q̈ − r_k‖`` and ``½‖·‖²``.
 
     Recomputed from the step's terms: level 1 holds two tasks with weights
     2 and 0.5, level 2 one task; the residual is over the weighted rows.
@@ -595,7 +595,7 @@ def half_space_below_reach(panda, target_dz):
 
 
 def test_slack_measures_the_violation_a_higher_level_forces_on_a_lower_inequality(panda):
-    """DESIGN.md 3: ``C_k x ≤ c_k + s_k`` — the reported slack is the violation of level k's rows.
+    """docs/design.md#design-stack: ``C_k x ≤ c_k + s_k`` — the reported slack is the violation of level k's rows.
 
     Level 1 drives the TCP down through a plane that level 2's half-space
     guards (same point: level 2 has no say). The half-space row is violated
@@ -611,7 +611,7 @@ def test_slack_measures_the_violation_a_higher_level_forces_on_a_lower_inequalit
 
 
 def test_slack_is_zero_when_the_higher_level_respects_the_lower_inequality(panda):
-    """DESIGN.md 3: with the higher target above the plane, the half-space holds and the slack is 0."""
+    """docs/design.md#design-stack: with the higher target above the plane, the half-space holds and the slack is 0."""
     out = half_space_below_reach(panda, target_dz=+0.2)
     assert out.ok
     rows = out.inequalities["plane"]
@@ -621,7 +621,7 @@ def test_slack_is_zero_when_the_higher_level_respects_the_lower_inequality(panda
 
 @pytest.mark.parametrize("solver", NATIVE_SOLVERS)
 def test_inequality_level_that_can_hold_has_zero_slack_and_the_least_norm_solution(solver):
-    """DESIGN.md 3, lexicographically: a level of inequality rows alone first asks whether they can hold.
+    """docs/design.md#design-stack, lexicographically: a level of inequality rows alone first asks whether they can hold.
 
     Level 1: q̈_0 + q̈_1 ≥ 2 and q̈_1 ≤ 0.5 (no task). They can hold, so the slack is exactly 0 and
     the locks are the rows themselves, not rows loosened by an ε-sized slack (a slack QP settles at
@@ -641,7 +641,7 @@ def test_inequality_level_that_can_hold_has_zero_slack_and_the_least_norm_soluti
 
 
 def test_contradictory_rows_of_one_level_share_the_least_squares_slack_and_are_locked():
-    """DESIGN.md 3: a level's inequalities carry the slack ½‖s_k‖², and the lock ``C_j x ≤ c_j + s_j*`` keeps it.
+    """docs/design.md#design-stack: a level's inequalities carry the slack ½‖s_k‖², and the lock ``C_j x ≤ c_j + s_j*`` keeps it.
 
     Level 1: q̈_0 ≥ 1 and q̈_0 ≤ −1 (two terms): solvable with slacks, the
     optimum splits the violation (q̈_0 = 0, slack 1 each). Level 2 asks for

@@ -9,7 +9,7 @@ import taskstack as ts
 
 
 def test_integrate_is_semi_implicit_euler(robot, rng):
-    """v⁺ = v + δt q̈ and q⁺ = q ⊕ δt v⁺ (the new velocity moves the position), DESIGN.md section 1."""
+    """v⁺ = v + δt q̈ and q⁺ = q ⊕ δt v⁺ (the new velocity moves the position), docs/design.md#design-conventions."""
     q = robot.random_configuration(rng, margin=0.1)
     v = rng.uniform(-1.0, 1.0, robot.nv)
     qdd = rng.uniform(-5.0, 5.0, robot.nv)

@@ -1,4 +1,4 @@
-"""QP back-ends and the soft-weighted solve (DESIGN.md section 3).
+"""QP back-ends and the soft-weighted solve (docs/design.md#design-stack).
 
 The reference solutions here are computed independently of every back-end:
 a KKT solve for equality-only problems, and exhaustive active-set enumeration

@@ -1,6 +1,6 @@
 """Bad input to a TaskStack: clear exceptions at construction, statuses (never NaN) at solve time.
 
-DESIGN.md section 3: "Every solve reports a status (optimal, infeasible,
+docs/design.md#design-stack: "Every solve reports a status (optimal, infeasible,
 max-iterations, error, non-finite input) and never hands a NaN to the robot."
 Construction errors are :class:`ts.InvalidParameterError` whose message names
 the problem (the offending level, task or mode).
@@ -85,7 +85,7 @@ def test_unknown_mode_is_rejected_listing_the_valid_modes():
 @pytest.mark.parametrize("mode", MODES)
 @pytest.mark.parametrize("solver", SOLVERS)
 def test_contradictory_hard_constraints_never_report_optimal_and_give_finite_qdd(solver, mode):
-    """DESIGN.md 3: hard constraints hold in every QP — when they cannot, the step is not OPTIMAL and q̈ is finite."""
+    """docs/design.md#design-stack: hard constraints hold in every QP — when they cannot, the step is not OPTIMAL and q̈ is finite."""
     out = ts.TaskStack(ROBOT, [reach()], hard=contradictory_hard_rows(), mode=mode, solver=solver).solve(NO_KINEMATICS)
     assert out.status is not ts.SolveStatus.OPTIMAL
     assert not out.ok
@@ -96,7 +96,7 @@ def test_contradictory_hard_constraints_never_report_optimal_and_give_finite_qdd
 @pytest.mark.parametrize("mode", MODES)
 @pytest.mark.parametrize("solver", ["dual_active_set", "proxqp", "quadprog", "daqp"])
 def test_contradictory_hard_constraints_are_reported_infeasible(solver, mode):
-    """DESIGN.md 3: the status says *why* — q̈_0 ≥ 1 with q̈_0 ≤ −1 is INFEASIBLE (not max-iterations)."""
+    """docs/design.md#design-stack: the status says *why* — q̈_0 ≥ 1 with q̈_0 ≤ −1 is INFEASIBLE (not max-iterations)."""
     out = ts.TaskStack(ROBOT, [reach()], hard=contradictory_hard_rows(), mode=mode, solver=solver).solve(NO_KINEMATICS)
     assert out.status is ts.SolveStatus.INFEASIBLE
     assert np.all(np.isfinite(out.qdd))
@@ -106,7 +106,7 @@ def test_contradictory_hard_constraints_are_reported_infeasible(solver, mode):
 @pytest.mark.parametrize("mode", MODES)
 @pytest.mark.parametrize("bad", [np.nan, np.inf], ids=["nan", "inf"])
 def test_non_finite_task_target_reports_non_finite_input_and_finite_qdd(mode, bad):
-    """DESIGN.md 3: a NaN (or inf) in a task's b is reported as NON_FINITE_INPUT; q̈ stays finite."""
+    """docs/design.md#design-stack: a NaN (or inf) in a task's b is reported as NON_FINITE_INPUT; q̈ stays finite."""
     out = ts.TaskStack(ROBOT, [reach(b=(bad, 0.0, 0.0))], mode=mode).solve(NO_KINEMATICS)
     assert out.status is ts.SolveStatus.NON_FINITE_INPUT
     assert np.all(np.isfinite(out.qdd))
@@ -114,7 +114,7 @@ def test_non_finite_task_target_reports_non_finite_input_and_finite_qdd(mode, ba
 
 @pytest.mark.parametrize("mode", MODES)
 def test_nan_in_a_hard_bound_reports_non_finite_input(mode):
-    """DESIGN.md 3: a NaN bound of a hard row is reported as NON_FINITE_INPUT, q̈ finite."""
+    """docs/design.md#design-stack: a NaN bound of a hard row is reported as NON_FINITE_INPUT, q̈ finite."""
     hard = FixedRows([[1.0, 0.0, 0.0]], [np.nan], [np.inf], name="nan_row")
     out = ts.TaskStack(ROBOT, [reach()], hard=[hard], mode=mode).solve(NO_KINEMATICS)
     assert out.status is ts.SolveStatus.NON_FINITE_INPUT
@@ -123,7 +123,7 @@ def test_nan_in_a_hard_bound_reports_non_finite_input(mode):
 
 @pytest.mark.parametrize("mode", MODES)
 def test_nan_in_a_level_inequality_bound_reports_non_finite_input(mode):
-    """DESIGN.md 3: a NaN bound of a level's inequality term must be reported, not silently ignored."""
+    """docs/design.md#design-stack: a NaN bound of a level's inequality term must be reported, not silently ignored."""
     rows = FixedRows([[1.0, 0.0, 0.0]], [np.nan], [np.inf], name="nan_row")
     out = ts.TaskStack(ROBOT, [[rows], reach()], mode=mode).solve(NO_KINEMATICS)
     assert out.status is ts.SolveStatus.NON_FINITE_INPUT
@@ -134,7 +134,7 @@ def test_nan_in_a_level_inequality_bound_reports_non_finite_input(mode):
 @pytest.mark.parametrize("where", ["level", "hard"])
 @pytest.mark.parametrize("bad", [np.nan, np.inf], ids=["nan", "inf"])
 def test_non_finite_inequality_row_reports_non_finite_input(mode, where, bad):
-    """DESIGN.md 3: a NaN or inf *coefficient* of an inequality row (not only a bound) is reported as
+    """docs/design.md#design-stack: a NaN or inf *coefficient* of an inequality row (not only a bound) is reported as
     NON_FINITE_INPUT, on a level and as a hard row; q̈ stays finite."""
     rows = FixedRows([[1.0, bad, 0.0]], [-1.0], [1.0], name="bad_row")
     levels, hard = ([[rows], reach()], []) if where == "level" else ([reach()], [rows])

@@ -1,4 +1,4 @@
-"""Switching between phases of a task stack (DESIGN.md section 3, "Switching"; thesis 1.2.3, 3.4.1).
+"""Switching between phases of a task stack (docs/design.md#design-stack, "Switching"; thesis 1.2.3, 3.4.1).
 
 A phase is a TaskStack; transitions fire on a task error below ε, a distance
 crossing a threshold, elapsed time or an external command. Conditions are
@@ -52,7 +52,7 @@ def assert_phase_log(traj, switch_step: int, before: str, after: str):
 
 # =========================================================================== error below ε
 def test_reach_task_2_starts_at_the_first_step_task_1_error_is_below_epsilon(ur5):
-    """Thesis 1.2.3 / DESIGN.md 3: "reach task 1 then task 2 once ‖e_1‖ < ε" — ErrorBelow fires on that very step.
+    """Thesis 1.2.3 / docs/design.md#design-stack: "reach task 1 then task 2 once ‖e_1‖ < ε" — ErrorBelow fires on that very step.
 
     The expected step is the first logged state whose tool position is within
     ε of target 1 (independent forward kinematics); the event is logged with
@@ -116,7 +116,7 @@ def test_position_first_then_pose_switches_when_the_position_error_is_below_epsi
 
 # =========================================================================== distance with hysteresis
 def test_avoidance_takes_full_priority_while_the_distance_is_below_the_threshold(ur5):
-    """DESIGN.md 3: "collision avoidance takes full priority while a distance is below a threshold".
+    """docs/design.md#design-stack: "collision avoidance takes full priority while a distance is below a threshold".
 
     Phase "reach" = [reach, posture]; phase "avoid" = [[half-space], reach,
     posture]. DistanceBelow(0.15 m) enters "avoid", DistanceAbove(0.25 m)
@@ -169,7 +169,7 @@ def test_avoidance_takes_full_priority_while_the_distance_is_below_the_threshold
 
 # =========================================================================== time and commands
 def test_time_elapsed_fires_at_the_first_step_the_phase_has_lasted_long_enough(ur5):
-    """DESIGN.md 3 ("elapsed time"): TimeElapsed(s) fires at the first step with ≥ s in the current phase.
+    """docs/design.md#design-stack ("elapsed time"): TimeElapsed(s) fires at the first step with ≥ s in the current phase.
 
     Phases "a" (0.5 s) and "b" (0.3 s) alternate; the expected steps are
     computed with integer step counts from the phase start.
@@ -205,7 +205,7 @@ def command_controller(ur5):
 
 
 def test_command_fires_at_the_next_step_after_it_is_posted(ur5):
-    """DESIGN.md 3 ("an external command (the high-level policy)"): ``command(name)`` acts at the next step.
+    """docs/design.md#design-stack ("an external command (the high-level policy)"): ``command(name)`` acts at the next step.
 
     Ten steps in phase "a", then ``command("go")``: the eleventh step is the
     first in "b", with the event at its time and the command as cause.
@@ -227,7 +227,7 @@ def test_command_fires_at_the_next_step_after_it_is_posted(ur5):
 
 
 def test_a_command_is_consumed_by_the_next_step_even_if_nothing_fires(ur5):
-    """DESIGN.md 3: commands are events of one step; a command no transition of the current phase uses is dropped.
+    """docs/design.md#design-stack: commands are events of one step; a command no transition of the current phase uses is dropped.
 
     "next" posted in phase "a" (which only reacts to "go") does not make the
     later phase "b" jump on to "c".
@@ -278,7 +278,7 @@ def run_switch(ur5, blend: float):
 
 
 def test_blending_bounds_the_per_step_change_of_qdd_across_a_switch(ur5):
-    """DESIGN.md 3 ("a transition may blend over τ seconds so that q̈ does not jump").
+    """docs/design.md#design-stack ("a transition may blend over τ seconds so that q̈ does not jump").
 
     With q̈ = (1 − α) q̈_from + α q̈_to, α growing by δt/τ per step, the change
     of q̈ from one step to the next, from just before the switch to just after
@@ -297,7 +297,7 @@ def test_blending_bounds_the_per_step_change_of_qdd_across_a_switch(ur5):
 
 
 def test_blended_qdd_is_the_convex_combination_of_the_two_phases(ur5):
-    """switching.py docstring / DESIGN.md 3: during the blend q̈ = (1 − α) q̈_from + α q̈_to with α = (t − t_s)/τ, then q̈_to."""
+    """switching.py docstring / docs/design.md#design-stack: during the blend q̈ = (1 − α) q̈_from + α q̈_to with α = (t − t_s)/τ, then q̈_to."""
     traj, f, g, k = run_switch(ur5, blend=TAU)
     n_blend = int(round(TAU / DT))
     for j in range(k, k + n_blend):
@@ -309,7 +309,7 @@ def test_blended_qdd_is_the_convex_combination_of_the_two_phases(ur5):
 
 
 def test_without_blending_qdd_jumps_by_the_full_difference_of_the_phases(ur5):
-    """DESIGN.md 3: blending is what keeps q̈ continuous — switching at once jumps by ‖q̈_to − q̈_from‖.
+    """docs/design.md#design-stack: blending is what keeps q̈ continuous — switching at once jumps by ‖q̈_to − q̈_from‖.
 
     The jump at the switch without blending is several times the largest
     per-step change with blending over τ = 0.2 s.

@@ -1,5 +1,5 @@
 """Collision avoidance: primitive shapes fitted to the links, obstacles, self-collision pairs, and the
-acceleration-level collision-distance inequality (DESIGN.md 2.6).
+acceleration-level collision-distance inequality (docs/design.md#design-collision).
 
 Quick start::
 

@@ -1,4 +1,4 @@
-r"""Collision-distance inequality: keep every robot–obstacle and self-collision pair apart (DESIGN.md 2.6).
+r"""Collision-distance inequality: keep every robot–obstacle and self-collision pair apart (docs/design.md#design-collision).
 
 **The row.** For a pair — body a on the robot, body b an obstacle or another
 robot link — with distance ``d`` (m), witness points ``w_a`` on a and ``w_b`` on

@@ -1,4 +1,4 @@
-"""Primitive collision shapes and their fit to a robot's URDF collision geometry (DESIGN.md 2.6).
+"""Primitive collision shapes and their fit to a robot's URDF collision geometry (docs/design.md#design-collision).
 
 Distances are computed on primitive shapes, never on meshes at every step:
 
