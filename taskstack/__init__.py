@@ -54,15 +54,18 @@ from .switching import (
     DistanceAbove,
     DistanceBelow,
     ErrorBelow,
+    SwitchContext,
     SwitchEvent,
     SwitchingController,
     SwitchOutput,
     TimeElapsed,
     Transition,
 )
+from .tasks.base import identity_weight
 from .torque_limits import TorqueLimits
 from .simulation import TaskLog, Trajectory, frame_poses, integrate, simulate
-from .solvers import DEFAULT_SOLVER, Certificate, QPBackend, QPResult, SolveStatus, available_solvers, make_backend
+from .solvers import (DEFAULT_SOLVER, Certificate, QPBackend, QPResult, SolveStatus, available_solvers, certify,
+                      check_solver, make_backend)
 from .tasks import (
     DEFAULT_CAMERAS,
     CameraMount,
@@ -85,5 +88,31 @@ from .tasks import (
     spatial_twist,
 )
 
-__all__ = [name for name in dir() if not name.startswith("_")]
+__all__ = [
+    # robots and kinematics
+    "KNOWN_ROBOTS", "RobotModel", "load_robot", "example_robot_data_share", "Kinematics", "FrameState",
+    "SpatialFrameState",
+    # task terms (equality) and what they return
+    "Task", "LeastSquaresTerm", "identity_weight", "TaskPoints", "PositionTask", "LineTask", "PlaneTask",
+    "PositionDirectionTask", "PoseTask", "OrientationTask", "DirectionTask", "PoseSplitTask", "SE3Task",
+    "PostureTask", "GazeTask", "CameraMount", "DEFAULT_CAMERAS", "default_camera", "spatial_twist",
+    "spatial_acceleration",
+    # inequality terms and rows
+    "InequalityTerm", "LinearInequality", "JointBounds", "TorqueLimits", "PointHalfSpace", "CollisionDistance",
+    "Obstacle", "Shape", "PairReport", "PairSelection", "RobotCollisionModel", "robot_collision_model",
+    "select_self_collision_pairs",
+    # stacks and controllers
+    "TaskStack", "Level", "LevelReport", "StackOutput", "StackStatistics", "SoftController",
+    "SwitchingController", "SwitchContext", "SwitchOutput", "SwitchEvent", "Transition", "Condition", "Command",
+    "ErrorBelow", "DistanceBelow", "DistanceAbove", "TimeElapsed",
+    # QP back-ends and certification
+    "DEFAULT_SOLVER", "QPBackend", "QPResult", "SolveStatus", "Certificate", "certify", "available_solvers",
+    "check_solver", "make_backend",
+    # simulation
+    "simulate", "integrate", "Trajectory", "TaskLog", "frame_poses",
+    # exceptions
+    "TaskStackError", "InvalidParameterError", "TaskPointSingularityError", "AssetNotFoundError",
+    "UnknownRobotError", "UnknownFrameError", "UnknownJointError", "UnknownSolverError", "UnknownPhaseError",
+    "UnknownCommandError", "UnknownTaskError",
+]
 
