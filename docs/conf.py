@@ -32,7 +32,7 @@ author = "the taskstack authors"
 copyright = "taskstack authors"  # noqa: A001 - Sphinx's name
 
 #: The packages whose public modules (names without a leading underscore) must all be documented.
-PACKAGES = ("taskstack", "envs", "policies")
+PACKAGES = ("taskstack", "taskstack.envs", "taskstack.policies")
 
 #: The API reference: page name → (title, intro, modules). A package module is shown by its
 #: docstring only (its names are documented where they are defined, in the modules after it).
@@ -42,7 +42,7 @@ API: dict[str, tuple[str, str, list[str]]] = {
     "robots": ("Robots and kinematics", "", ["taskstack.robots", "taskstack.kinematics"]),
     "tasks": ("Task terms", "Equality-type terms: each returns a weighted least-squares term on q̈.",
               ["taskstack.tasks", "taskstack.tasks.base", "taskstack.tasks.task_points", "taskstack.tasks.reach",
-               "taskstack.tasks.se3", "taskstack.tasks.posture", "taskstack.tasks.gaze"]),
+               "taskstack.tasks.se3", "taskstack.tasks.posture", "taskstack.tasks.gaze", "taskstack.tasks.com"]),
     "inequalities": ("Constraints and inequality terms", "",
                      ["taskstack.constraints", "taskstack.inequalities", "taskstack.torque_limits"]),
     "stack": ("Stacks and modes", "Strict hierarchy (1.9) and soft weighting (1.10).",
@@ -52,10 +52,13 @@ API: dict[str, tuple[str, str, list[str]]] = {
                   ["taskstack.reference"]),
     "collision": ("Collision avoidance", "",
                   ["taskstack.collision", "taskstack.collision.shapes", "taskstack.collision.obstacles",
-                   "taskstack.collision.geometry", "taskstack.collision.pairs", "taskstack.collision.distance"]),
+                   "taskstack.collision.geometry", "taskstack.collision.pairs", "taskstack.collision.tables",
+                   "taskstack.collision.distance"]),
     "switching": ("Switching", "", ["taskstack.switching"]),
     "simulation": ("Simulation", "The kinematic double integrator the controllers run on without a simulator.",
                    ["taskstack.simulation"]),
+    "precompile": ("Compiled kernels", "Compiling the per-step kernels ahead of the first control step, once per "
+                   "machine.", ["taskstack.precompile"]),
     "analysis": ("Analysis and reproductions", "Trajectory metrics, and the thesis results they reproduce.",
                  ["taskstack.analysis", "taskstack.reproductions", "taskstack.reproductions.reference_reach",
                   "taskstack.reproductions.priorities"]),
@@ -114,7 +117,7 @@ def _public_modules() -> list[str]:
 def _check_coverage() -> None:
     listed = [m for _, _, modules in API.values() for m in modules]
     duplicated = sorted({m for m in listed if listed.count(m) > 1})
-    missing = sorted(set(_public_modules()) - set(listed))
+    missing = sorted(set(_public_modules()) - set(listed))  # (a wheel install finds the envs twice: a set)
     unknown = [m for m in listed if importlib.util.find_spec(m) is None]  # found, not imported (see mocks)
     problems = []
     if missing:

@@ -28,9 +28,9 @@ class PairTables(NamedTuple):
     Attributes:
         I: (P, ``N_I``) int: bodies a and b, the segment and box sides of the core–box method,
             the joint slots of a and b, the method, the obstacle index of body b (−1: none).
-        K: (P, ``N_K``) float: per-pair constants (|u|², radii, box half extents, m).
+        K: (P, ``N_K``) float: per-pair constants (``|u|²``, radii, box half extents, m).
         bound_sum: (P,) m: the sum of the two bodies' bounding radii about their core centres
-            (the broad phase's ``d ≥ |c_a − c_b| − bound_sum``).
+            (the broad phase's ``d ≥ ‖c_a − c_b‖ − bound_sum``).
     """
 
     I: np.ndarray
