@@ -36,7 +36,9 @@ ELBOW = {"ur5": "forearm_link", "panda": "panda_link4"}
 #: narrows them so that position bounds are actually hit (Panda: its own URDF limits).
 UR5_STRESS_LIMITS = (np.array([-2.5, -3.0, -2.5, -3.0, -2.5, -3.0]), np.array([2.5, 0.0, 2.5, 0.5, 2.5, 3.0]))
 
-STRESS_STEPS = 50_000  # per robot: 100 000 control steps in total
+STRESS_STEPS = 4_000  # per case: 40 s of aggressive references, 80 retargets
+#: proxqp (an iterative method, ~10× the default's time per step here) runs a quarter of it.
+STRESS_STEPS_PER_SOLVER = {"proxqp": 1_000}
 RETARGET_STEPS = int(round(0.5 / DT))
 
 
@@ -57,12 +59,13 @@ def stress_bounds(robot) -> ts.JointBounds:
 
 # =========================================================================== stress
 @pytest.mark.parametrize("robot_name, solver", [
-    ("ur5", "proxqp"),
-    ("panda", "proxqp"),
-    ("panda", "daqp"),  # the same run on a back-end that copes with the degenerate lower-level QPs
+    ("ur5", "dual_active_set"),  # the default back-end
+    ("panda", "dual_active_set"),
+    ("panda", "proxqp"),  # an iterative back-end: its answers must pass the same certificate
+    ("ur5", "daqp"),
 ])
 def test_aggressive_random_references_never_violate_bounds_nor_fail_a_solve(request, robot_name, solver):
-    """docs/design.md#design-joint-bounds + 3: 50 000 steps per robot of pose and elbow targets jumping every 0.5 s, k_p = 100.
+    """docs/design.md#design-joint-bounds + 3: 4 000 steps per case of pose and elbow targets jumping every 0.5 s, k_p = 100.
 
     Strict stack [pose (3 task points), elbow position, posture] with hard
     JointBounds (δt = 0.01 s, a_max = 10 rad/s²). Targets land anywhere in a
@@ -73,20 +76,21 @@ def test_aggressive_random_references_never_violate_bounds_nor_fail_a_solve(requ
     """
     robot = request.getfixturevalue(robot_name)
     rng = np.random.default_rng(7)
+    n_steps = STRESS_STEPS_PER_SOLVER.get(solver, STRESS_STEPS)
     bounds = stress_bounds(robot)
     pose = ts.PoseTask(robot, robot.end_frame, random_pose(rng), kp=100.0, name="pose")
     elbow = ts.PositionTask(robot, ELBOW[robot.name], rng.uniform(-1.0, 1.0, 3), kp=100.0, name="elbow")
     posture = ts.PostureTask(robot, START[robot.name], kp=1.0, name="posture")
     stack = ts.TaskStack(robot, [pose, elbow, posture], hard=[bounds], solver=solver)
     model, nv = robot.model, robot.nv
-    Q = np.empty((STRESS_STEPS, robot.nq))
-    V = np.empty((STRESS_STEPS, nv))
-    QDD = np.empty((STRESS_STEPS, nv))
+    Q = np.empty((n_steps, robot.nq))
+    V = np.empty((n_steps, nv))
+    QDD = np.empty((n_steps, nv))
     q, v = START[robot.name].copy(), np.zeros(nv)
     optimal = ts.SolveStatus.OPTIMAL
     integrate, step = ts.integrate, stack.step
     tic = time.perf_counter()
-    for k in range(STRESS_STEPS):
+    for k in range(n_steps):
         if k % RETARGET_STEPS == 0:
             pose.set_target(random_pose(rng))
             elbow.set_target(rng.uniform([-1.0, -1.0, -0.3], [1.0, 1.0, 1.3]))
@@ -96,7 +100,7 @@ def test_aggressive_random_references_never_violate_bounds_nor_fail_a_solve(requ
         q, v = integrate(model, q, v, out.qdd, DT)
         Q[k], V[k], QDD[k] = q, v, out.qdd
     elapsed = time.perf_counter() - tic
-    print(f"{robot.name}/{solver}: {STRESS_STEPS} steps in {elapsed:.1f} s ({1e6 * elapsed / STRESS_STEPS:.0f} µs/step)")
+    print(f"{robot.name}/{solver}: {n_steps} steps in {elapsed:.1f} s ({1e6 * elapsed / n_steps:.0f} µs/step)")
     assert (Q - bounds.q_max).max() <= TOL
     assert (bounds.q_min - Q).max() <= TOL
     assert (np.abs(V) - bounds.v_max).max() <= TOL

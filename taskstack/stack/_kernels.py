@@ -471,19 +471,14 @@ def _no_freedom(own, state, k, report):
 
 
 @njit(cache=True, nogil=True)
-def finish_level(tasks, own, hard, state, k, stage, y, duals, lock, method, settings, report):
-    """Level k's stage answered by an external back-end: certify y on the normalized QP and apply it.
-
-    Returns ``(applied, state)``; ``applied`` False (state unchanged) if y fails the certificate.
-    """
+def finish_level(tasks, own, state, k, stage, y, lock, method, settings, report):
+    """Apply level k's stage answer ``y`` from an external back-end, which certified it on exactly the QP
+    :func:`level_qp` handed out (:meth:`taskstack.solvers.QPBackend.solve`); returns the new state."""
     lv = _level(tasks, own, k)
-    MZ, F, f = _objective(lv.M, lv.r, state, settings.eps, lv.mu)
-    sq = _pose_stage(F, f, hard, lv.G, lv.h, lv.c, state, stage, settings.big)
-    if not certified(sq, y, duals, settings.big):
-        return False, state
+    MZ = matmul(lv.M, state.Z)
     report.code[k] = DONE
     report.method[k] = method
-    return True, _apply(lv, MZ, own, state, k, stage, y, lock, settings, report)
+    return _apply(lv, MZ, own, state, k, stage, y, lock, settings, report)
 
 
 # ----------------------------------------------------------------------------- row bookkeeping of a step

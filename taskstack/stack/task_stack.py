@@ -497,14 +497,11 @@ class TaskStack:
             return QPResult(np.zeros(g.shape[0]), SolveStatus.INFEASIBLE, 0,
                             "a row the levels above made constant cannot hold", method="none"), state
         res = backend.solve(H, g, None, None, rows, lo, hi, validate=False, start=1 if compiled else 0)
-        if res.ok:
+        if res.ok:  # certified by the back-end on exactly this QP
             method = K.M_CLOSED if res.method == "closed_form" else K.M_EXTERNAL
             rep = K.Report(out.report[0], out.report[1], out.report[2], out.slack)
-            applied, new_state = K.finish_level(tasks, own, problem.hard, state, k, stage, res.x, res.duals,
-                                                bool(layout[k, K.L_LOCK]), method, settings, rep)
-            if applied:
-                return res, new_state
-            res = res._replace(status=SolveStatus.UNCERTIFIED, message=res.message + "; fails the level's certificate")
+            return res, K.finish_level(tasks, own, state, k, stage, res.x, bool(layout[k, K.L_LOCK]), method,
+                                       settings, rep)
         if stage == K.HARD and has_own:
             return None, state  # no method settled the hard-first QP: the slack QP decides
         return res, state
