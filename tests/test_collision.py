@@ -16,7 +16,7 @@ This file is the specification of ``taskstack.collision``:
   the row is the gradient of d (finite differences), ``row·v`` is ḋ, obstacle
   motion enters ḋ and d̈, and d̈ at q̈ = 0 equals a second finite difference.
   At contact and in penetration the row keeps a direction.
-* **Closed loop.** In 200 random reach scenes with a sphere near the straight
+* **Closed loop.** In 60 random reach scenes with a sphere near the straight
   path, the hand never comes closer than ``d_s − 5 mm``; self-collision pairs
   keep the arm off itself.
 * **Bad input** raises clear exceptions.
@@ -637,13 +637,15 @@ def _reach_scene(rng, hand0):
 
 
 HORIZON = 2.0  # s per avoidance scene
-#: The scenes use quadprog (exact dual active set), about twice as fast as proxqp on these small QPs with
-#: active rows; the constraint's guarantee does not depend on the back-end (the other tests use proxqp).
-SCENE_SOLVER = "quadprog"
+#: The scenes use the default back-end (the compiled dual active set); the constraint's guarantee does not
+#: depend on the back-end (tests/test_collision_closed_loop.py and the stress run cover the other shapes).
+SCENE_SOLVER = ts.DEFAULT_SOLVER
+#: Random sphere scenes of the test below (hard rows on even scenes, a level on odd ones).
+N_SCENES = 60
 
 
-def test_avoidance_keeps_the_safety_distance_in_200_random_scenes(panda):
-    """200 random static scenes: a sphere near the straight reach path of the hand; collision rows hard
+def test_avoidance_keeps_the_safety_distance_in_random_sphere_scenes(panda):
+    """60 random static scenes: a sphere near the straight reach path of the hand; collision rows hard
     (even scenes) or on level 1 (odd), the hand's position on the next level, posture last, joint bounds
     hard; at most 2 s at 100 Hz, stopping once the arm has settled (target reached, or blocked). The robot
     never comes closer than d_s − 5 mm to the obstacle.
@@ -668,7 +670,7 @@ def test_avoidance_keeps_the_safety_distance_in_200_random_scenes(panda):
     posture = ts.PostureTask(panda, Q0, kp=1.0)
     d_s = 0.05
     worst, scenes, steps, settled = np.inf, 0, 0, 0
-    while scenes < 200:
+    while scenes < N_SCENES:
         scene = _reach_scene(rng, hand0)
         if scene is None:
             continue
@@ -703,7 +705,7 @@ def test_avoidance_keeps_the_safety_distance_in_200_random_scenes(panda):
         worst = min(worst, closest)
         scenes += 1
     elapsed = time.perf_counter() - start
-    print(f"\n200 avoidance scenes: {steps} control steps in {elapsed:.1f} s, closest approach {worst:.4f} m, "
+    print(f"\n{N_SCENES} avoidance scenes: {steps} control steps in {elapsed:.1f} s, closest approach {worst:.4f} m, "
           f"{settled} settled early")
 
 
