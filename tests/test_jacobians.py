@@ -1,6 +1,6 @@
 """Every task term's Jacobian and drift agree with finite differences of its task quantity.
 
-Specification (DESIGN.md sections 1 and 2.1-2.3): for a task quantity x(q)
+Specification (docs/design.md#design-drifts and #design-task-terms): for a task quantity x(q)
 with Jacobian J and drift J̇v,
 
     ẋ = J v        and        ẍ = J q̈ + J̇ v        along q(t) = q ⊕ (t v + ½ t² q̈), v(t) = v + t q̈.
@@ -100,7 +100,7 @@ class Placements:
 
 
 def task_positions(placements: Placements, points, relative, q):
-    """Task quantity of DESIGN 2.1: p_i = o_F + R_F r_i (absolute), p_i − o_F = R_F r_i (relative); shape (N, 3)."""
+    """Task quantity of docs/design.md#design-task-points: p_i = o_F + R_F r_i (absolute), p_i − o_F = R_F r_i (relative); shape (N, 3)."""
     H_F = placements(q)
     x = np.asarray(points) @ H_F.rotation.T
     x[~np.asarray(relative)] += H_F.translation
@@ -216,7 +216,7 @@ def test_classical_drift_is_origin_acceleration_in_frame_and_angular_drift(case)
 
 
 def test_classical_drift_is_body_drift_plus_omega_cross_linear_velocity(case):
-    """classical_drift = [a_lin + ω × v_lin; α] in terms of the body drift and twist (DESIGN 1)."""
+    """classical_drift = [a_lin + ω × v_lin; α] in terms of the body drift and twist (docs/design.md#design-drifts)."""
     for q, v, _ in case.states:
         case.kin.update(q, v)
         fs = case.kin.frame(case.fid)
@@ -272,7 +272,7 @@ def test_spatial_acceleration_is_jacobian_times_qdd_plus_drift(case):
         assert_matches(fd, st.jacobian @ qdd + st.drift, "spatial acceleration")
 
 
-# ============================================================ TaskPoints and the reach tasks (DESIGN 2.1)
+# ============================================================ TaskPoints and the reach tasks (docs/design.md#design-task-points)
 def _points(rng, n=3):
     return rng.uniform(-POINT_RANGE, POINT_RANGE, (n, 3))
 
@@ -478,7 +478,7 @@ def test_split_pose_rows_are_relative_orientation_rows_then_absolute_position_ro
         assert_matches(position[1], drift[3:], "position drift")
 
 
-# ============================================================ SE3Task (DESIGN 2.2)
+# ============================================================ SE3Task (docs/design.md#design-se3)
 @pytest.fixture
 def se3_task(case):
     return case, ts.SE3Task(case.robot, case.frame, _pose(case.rng), kp=4.0, kd=3.0)
@@ -526,7 +526,7 @@ def test_se3_b_is_desired_acceleration_minus_spatial_drift(se3_task):
         assert_matches(desired - case.kin.spatial_frame(case.fid).drift, term.b, "SE(3) b")
 
 
-# ============================================================ PostureTask (DESIGN 2.3)
+# ============================================================ PostureTask (docs/design.md#design-posture)
 POSTURE_JOINTS = {
     "ur5": ["shoulder_lift_joint", "wrist_1_joint", "wrist_3_joint"],
     "panda": ["panda_joint1", "panda_joint4", "panda_joint5", "panda_joint7"],

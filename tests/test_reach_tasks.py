@@ -1,4 +1,4 @@
-"""Reach tasks (DESIGN.md 2.1-2.3) as behaviour: what each task controls, what it leaves free.
+"""Reach tasks (docs/design.md#design-reach-tasks, #design-se3, #design-posture) as behaviour: what each task controls, what it leaves free.
 
 Conventions of this file:
 
@@ -412,7 +412,7 @@ def test_task_points_report_collinearity(ur5):
     assert not ts.TaskPoints(ur5, "tool0", NON_COLLINEAR).is_collinear
 
 
-# --------------------------------------------------------------------------- thesis reference case (DESIGN.md 5)
+# --------------------------------------------------------------------------- thesis reference case (docs/design.md#design-thesis-case)
 OMEGA = np.sqrt(3.0)
 
 
@@ -429,7 +429,7 @@ def reference_case(ur5):
 
 
 def test_reference_case_first_point_reference_matches_design(reference_case):
-    """The first point's reference is d_1 = (0.49085, −0.2976, 0.246459) m (DESIGN.md section 5)."""
+    """The first point's reference is d_1 = (0.49085, −0.2976, 0.246459) m (docs/design.md#design-thesis-case)."""
     reference, _ = reference_case
     np.testing.assert_allclose(reference[0], [0.49085, -0.2976, 0.246459], atol=1e-5)
 

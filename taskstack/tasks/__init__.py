@@ -1,6 +1,7 @@
-"""Equality-type task terms on q̈ (DESIGN.md section 2)."""
+"""Equality-type task terms on q̈ (docs/design.md#design-task-terms)."""
 
-from .base import LeastSquaresTerm, Task
+from .base import KinematicTask, LeastSquaresTerm, Task, TaskKinematics
+from .com import CoMTask
 from .gaze import DEFAULT_CAMERAS, CameraMount, GazeTask, default_camera
 from .posture import PostureTask
 from .reach import (
@@ -19,6 +20,9 @@ from .task_points import TaskPoints, collinear, rigid_point_references
 __all__ = [
     "LeastSquaresTerm",
     "Task",
+    "KinematicTask",
+    "TaskKinematics",
+    "CoMTask",
     "TaskPoints",
     "PositionTask",
     "LineTask",

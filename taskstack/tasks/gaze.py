@@ -1,4 +1,4 @@
-"""Gaze task (DESIGN.md 2.4): a camera's optical axis points at a (moving) target point.
+"""Gaze task (docs/design.md#design-gaze): a camera's optical axis points at a (moving) target point.
 
 A camera frame C is mounted on a robot frame F at a fixed offset ᶠH_C; its
 optical axis is C's z axis. The gaze task is a direction task (eqs. 3.4–3.6)

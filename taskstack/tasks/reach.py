@@ -1,4 +1,4 @@
-"""Named reach tasks as choices of task points, references and weights (DESIGN.md 2.1 table).
+"""Named reach tasks as choices of task points, references and weights (docs/design.md#design-reach-tasks, the table).
 
 =====================  =======================  ===========================  ===
 task                   points                   references                   DoF
@@ -30,7 +30,8 @@ import pinocchio as pin
 
 from .._validation import as_rotation, as_scalar, as_vector
 from ..exceptions import InvalidParameterError
-from .task_points import TaskPoints, check_not_collinear, per_point_matrices, rigid_point_references, sqrtm_psd
+from .base import critical_damping
+from .task_points import TaskPoints, check_not_collinear, per_point_matrices, rigid_point_references
 
 
 def _unit(name: str, value) -> np.ndarray:
@@ -173,7 +174,6 @@ class _FrameTargetMixin:
                 )
             target = pin.SE3(as_rotation("target rotation", target), np.zeros(3))
         pose = _as_se3("target", target)
-        self.target = pose
         args = (
             _optional3("linear_velocity", linear_velocity), _optional3("angular_velocity", angular_velocity),
             _optional3("linear_acceleration", linear_acceleration), _optional3("angular_acceleration", angular_acceleration),
@@ -187,6 +187,7 @@ class _FrameTargetMixin:
         if np.any(rel):
             d[rel], dd[rel], ddd[rel] = rigid_point_references(self.target_offsets[rel], pose.rotation, None, *args)
         self.set_reference(d, dd, ddd)
+        self.target = pose  # after every check: a bad argument leaves the previous target
 
 
 class PoseTask(_FrameTargetMixin, TaskPoints):
@@ -258,8 +259,8 @@ class PoseSplitTask(_FrameTargetMixin, TaskPoints):
         kp_all = stack(kp, kp if position_kp is None else position_kp)
         kd_all = None  # critically damped per point
         if kd is not None or position_kd is not None:
-            kd_o = kd if kd is not None else 2.0 * sqrtm_psd(kp_all[0])
-            kd_p = position_kd if position_kd is not None else 2.0 * sqrtm_psd(kp_all[-1])
+            kd_o = kd if kd is not None else critical_damping(kp_all[0])
+            kd_p = position_kd if position_kd is not None else critical_damping(kp_all[-1])
             kd_all = stack(kd_o, kd_p)
         w_all = stack(weight, weight if position_weight is None else position_weight)
         n = n_orient + 1
@@ -275,7 +276,7 @@ class DirectionTask(TaskPoints):
     Points ``r_1 = 0`` and ``r_2 = length · axis`` in F with relative
     references ``δ_1 = 0`` and ``δ_2 = length · u`` (point 1's relative row
     vanishes identically). Rotation about the axis and the frame's position
-    stay free (DESIGN.md 2.4).
+    stay free (docs/design.md#design-gaze).
 
     Args:
         axis: Body axis in F (unit-normalised), default z.
@@ -292,12 +293,12 @@ class DirectionTask(TaskPoints):
     def set_target(self, direction, angular_velocity=None, angular_acceleration=None) -> None:
         """Target direction ``u`` in A and, for a moving direction, its angular velocity (rad/s) and acceleration (rad/s²)."""
         u = _unit("target direction", direction)
-        self.direction = u
         d, dd, ddd = rigid_point_references(
             np.array([np.zeros(3), self.length * u]), np.eye(3), None, None,
             _optional3("angular_velocity", angular_velocity), None, _optional3("angular_acceleration", angular_acceleration),
         )
         self.set_reference(d, dd, ddd)
+        self.direction = u
 
 
 __all__ = [

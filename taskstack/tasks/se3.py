@@ -1,4 +1,4 @@
-"""SE(3) task of thesis eq. (3.1), derived in section 2.2.3 (DESIGN.md 2.2).
+"""SE(3) task of thesis eq. (3.1), derived in section 2.2.3 (docs/design.md#design-se3).
 
 With ``B = ᴬH_B`` (robot frame), reference ``D = ᴬH_D``, spatial twists
 ``v_B``, ``v_D`` (``pin.WORLD``, eq. 2.12), the reference's spatial
@@ -11,6 +11,12 @@ weight W::
 ``log(B⁻¹D)^∨`` is ``pin.log6(B.actInv(D))`` (a body twist of B), mapped to a
 spatial twist by ``ᴬX_B = B.toActionMatrix()`` (eq. 2.15); ``v_B × v_D`` is
 the spatial motion cross product.
+
+The term is a plain :class:`~taskstack.tasks.base.Task`, not a
+:class:`~taskstack.tasks.base.KinematicTask`: the law acts on the spatial
+screw error and adds the cross term, while the reported ``error`` is the
+readable ``[o_B − o_D; log3(R_Dᵀ R_B)]``; it shares the weight and damping
+helpers of :mod:`taskstack.tasks.base`.
 """
 
 from __future__ import annotations
@@ -18,9 +24,9 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from .._validation import as_psd_matrix, as_scalar, as_vector, psd_sqrt
+from .._validation import as_scalar, as_vector
 from ..kinematics import Kinematics
-from .base import LeastSquaresTerm, Task, identity_weight
+from .base import LeastSquaresTerm, Task, as_weight, critical_damping
 from .reach import _as_se3
 from .._fastmath import cross
 
@@ -67,11 +73,8 @@ class SE3Task(Task):
         self.frame = frame
         self.frame_id = robot.frame_id(frame)
         self.kp = as_scalar("kp", kp, minimum=0.0)
-        self.kd = 2.0 * np.sqrt(self.kp) if kd is None else as_scalar("kd", kd, minimum=0.0)
-        self.W = as_psd_matrix("weight", weight, 6)
-        self.sqrt_W = psd_sqrt(self.W)
-        if np.array_equal(self.W, np.eye(6)):
-            self.W = self.sqrt_W = identity_weight(6)
+        self.kd = critical_damping(self.kp) if kd is None else as_scalar("kd", kd, minimum=0.0)
+        self.W, self.sqrt_W = as_weight("weight", weight, 6)
         self.set_target(target)
 
     def set_target(self, target, twist=None, acceleration=None) -> None:
@@ -80,9 +83,10 @@ class SE3Task(Task):
         Build ``v_D`` from an origin velocity with :func:`spatial_twist` and
         ``v̇_D`` with :func:`spatial_acceleration`.
         """
-        self.target = _as_se3("target", target)
-        self.target_twist = np.zeros(6) if twist is None else as_vector("twist", twist, 6)
-        self.target_acceleration = np.zeros(6) if acceleration is None else as_vector("acceleration", acceleration, 6)
+        pose = _as_se3("target", target)
+        v_D = np.zeros(6) if twist is None else as_vector("twist", twist, 6)
+        a_D = np.zeros(6) if acceleration is None else as_vector("acceleration", acceleration, 6)
+        self.target, self.target_twist, self.target_acceleration = pose, v_D, a_D  # all or nothing
 
     def compute(self, kin: Kinematics) -> LeastSquaresTerm:
         """Least-squares term of eq. (3.1) from the frame's ``pin.WORLD`` kinematics."""

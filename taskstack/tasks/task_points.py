@@ -1,4 +1,4 @@
-"""Task points: the unified reach formulation of thesis eq. (3.2) (DESIGN.md 2.1).
+"""Task points: the unified reach formulation of thesis eq. (3.2) (docs/design.md#design-task-points).
 
 N points ``p_i`` rigidly attached to a robot frame F at body coordinates
 ``r_i`` follow references ``d_i(t)`` (with ``ḋ_i``, ``d̈_i``) in the world
@@ -33,6 +33,11 @@ Weights: ``W_i`` is a PSD 3×3 matrix expressed in a *mask frame* M (the world
 by default, a fixed rotation, or a robot frame): ``W_i^A = R_M W_i R_Mᵀ``.
 Zeroed diagonal entries free the corresponding directions (line, plane
 targets).
+
+The term computes its rows in one compiled kernel per step rather than through
+:class:`~taskstack.tasks.base.KinematicTask` (whose numpy PD law would cost a
+few numpy calls more per point); it shares the base module's damping and
+weight helpers.
 """
 
 from __future__ import annotations
@@ -44,7 +49,7 @@ import numpy as np
 from .._validation import as_array, as_psd_matrix, as_rotation, psd_sqrt
 from ..exceptions import InvalidParameterError, TaskPointSingularityError
 from ..kinematics import Kinematics
-from .base import LeastSquaresTerm, Task, identity_weight
+from .base import LeastSquaresTerm, Task, critical_damping, with_shared_identity
 from .._fastmath import cross
 from ._task_point_kernels import task_point_kinematics, task_point_terms
 
@@ -77,12 +82,6 @@ def per_point_matrices(name: str, value, n_points: int) -> np.ndarray:
         return np.stack([as_psd_matrix(f"{name}[{i}]", arr[i], 3) for i in range(n_points)])
     mat = as_psd_matrix(name, arr, 3)
     return np.repeat(mat[None], n_points, axis=0)
-
-
-def sqrtm_psd(mat: np.ndarray) -> np.ndarray:
-    """Symmetric square root of a symmetric PSD matrix (used for critical damping ``K_d = 2 √K_p``)."""
-    w, u = np.linalg.eigh(mat)
-    return (u * np.sqrt(np.clip(w, 0.0, None))) @ u.T
 
 
 def _block_diag(blocks: np.ndarray) -> np.ndarray:
@@ -180,7 +179,7 @@ class TaskPoints(Task):
 
         self.kp = per_point_matrices("kp", kp, n)
         self.kd = (
-            np.stack([2.0 * sqrtm_psd(k) for k in self.kp]) if kd is None else per_point_matrices("kd", kd, n)
+            np.stack([critical_damping(k) for k in self.kp]) if kd is None else per_point_matrices("kd", kd, n)
         )
         self._kp_big = _block_diag(self.kp)
         self._kd_big = _block_diag(self.kd)
@@ -198,8 +197,8 @@ class TaskPoints(Task):
         self._sqrt_w_local = np.stack([psd_sqrt(w) for w in self.weight])
         self._sqrt_W_big = self._sqrt_w_in_world(None if self._mask_rotation is None else self._mask_rotation)
         self._W_big = self._sqrt_W_big.T @ self._sqrt_W_big
-        if self._mask_frame_id is None and np.array_equal(self._W_big, np.eye(3 * n)):
-            self._sqrt_W_big = self._W_big = identity_weight(3 * n)
+        if self._mask_frame_id is None:  # a weight in a moving robot frame is rebuilt every step
+            self._W_big, self._sqrt_W_big = with_shared_identity(self._W_big, self._sqrt_W_big)
 
         self._ref_pos: np.ndarray | None = None
         self._ref_vel = np.zeros((n, 3))
@@ -222,9 +221,10 @@ class TaskPoints(Task):
         pos = np.asarray(positions, dtype=float)
         if n == 1 and pos.shape == (3,):
             pos = pos[None]
-        self._ref_pos = as_array("reference positions", pos, (n, 3))
-        self._ref_vel = self._as_points("reference velocities", velocities)
-        self._ref_acc = self._as_points("reference accelerations", accelerations)
+        ref_pos = as_array("reference positions", pos, (n, 3))
+        ref_vel = self._as_points("reference velocities", velocities)
+        ref_acc = self._as_points("reference accelerations", accelerations)
+        self._ref_pos, self._ref_vel, self._ref_acc = ref_pos, ref_vel, ref_acc  # all or nothing
 
     def _as_points(self, name: str, value) -> np.ndarray:
         n = self.n_points
