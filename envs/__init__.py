@@ -4,7 +4,9 @@
   taskstack's model, torque or position control, obstacle markers, headless rendering);
 * :mod:`taskstack.envs.tracking` — computed-torque execution of the QP's q̈ from the
   measured state, and the measured joint-limit excess of every physics substep;
-* :mod:`taskstack.envs.scenes` — scenarios and per-episode scene sampling (pure numpy);
+* :mod:`taskstack.envs.scenes` — scenarios (terms, phases, action layout) and per-episode scene sampling,
+  scaled to each robot's setup record (pure numpy);
+* :mod:`taskstack.envs.stacks` — the levels of a scenario's phases (shared with the demo);
 * :mod:`taskstack.envs.core` — :class:`~taskstack.envs.core.TaskStackEnv`, every registered id:
   the agent picks references and switches, the QP reaches.
 
@@ -14,7 +16,8 @@ Registered on ``from taskstack import envs`` (or ``gym.register_envs(envs)``); t
 itself (RL Zoo: ``--gym-packages taskstack.envs``). Importing is cheap: PyBullet,
 Pinocchio models and URDFs are loaded only by ``make``.
 
-Keyword arguments of ``gym.make`` (all ids): ``robot`` ("panda", "ur5"),
+Keyword arguments of ``gym.make`` (all ids): ``robot`` (:data:`taskstack.envs.scenes.ENV_ROBOTS`: the robots
+of :data:`taskstack.robots.KNOWN_ROBOTS` with a :class:`~taskstack.robots.RobotSetup`),
 ``mode`` ("strict", "soft"), ``reward_type`` ("dense", "sparse"),
 ``action_mode`` ("references", "joint"), ``reference`` ("workspace", "goal_offset"),
 ``control`` ("torque", "position"), ``render_mode``, the rates ``physics_dt``,
@@ -29,6 +32,7 @@ import gymnasium as _gym
 ENV_IDS = {
     "TaskStack/Reach-v0": {"scenario": "reach"},
     "TaskStack/ReachGaze-v0": {"scenario": "reach_gaze"},
+    "TaskStack/ReachAvoid-v0": {"scenario": "reach_avoid"},
     "TaskStack/ReachGazeAvoid-v0": {"scenario": "reach_gaze_avoid"},
     "TaskStack/ReachGazeAvoidMoving-v0": {"scenario": "reach_gaze_avoid_moving"},
 }

@@ -6,9 +6,15 @@ One class, :class:`TaskStackEnv`, serves every registered id; its
 =====================================  ==========================================================
 ``TaskStack/Reach-v0``                 reach > posture
 ``TaskStack/ReachGaze-v0``             reach, gaze (two orderings), posture
+``TaskStack/ReachAvoid-v0``            avoidance of a static panel > reach (> posture), no gaze
 ``TaskStack/ReachGazeAvoid-v0``        avoidance of a static panel, reach, gaze (three orderings)
 ``TaskStack/ReachGazeAvoidMoving-v0``  the same with the panel sliding along its width
 =====================================  ==========================================================
+
+The scenario declares the terms, the phases (priority orderings) and the references action's layout
+(``env.unwrapped.action_layout``, name → slice, beside ``observation_layout``); the stacks of its phases
+are built by :func:`taskstack.envs.stacks.build_stacks`. Every id takes every robot with a
+:class:`taskstack.robots.RobotSetup` (:data:`taskstack.envs.scenes.ENV_ROBOTS`), its scenes scaled to it.
 
 **Stepping.** One env step is one high-level decision. Inside it,
 ``control_steps`` control steps of the taskstack controller run from the
@@ -27,22 +33,23 @@ acceleration) and the torque limits (:class:`taskstack.torque_limits.TorqueLimit
 the q̈ the URDF efforts can deliver).
 
 **Action** (``action_mode="references"``, the default): a flat
-``Box(-1, 1)`` of
+``Box(-1, 1)`` of the blocks of ``action_layout``
+(:meth:`taskstack.envs.scenes.Scenario.action_layout`):
 
-* 3 — the reach reference, scaled into the workspace box (m, world), or with
+* ``reference`` (3) — the reach reference, scaled into the workspace box (m, world), or with
   ``reference="goal_offset"`` an offset of ``±REFERENCE_OFFSET`` = 0.4 m per axis
   from the goal (clipped to the box);
-* 3 — gaze scenarios: the gaze target's offset from the inspection point,
+* ``gaze_offset`` (3) — gaze scenarios: the gaze target's offset from the inspection point,
   ``±GAZE_OFFSET`` (m) per axis;
-* P — gaze scenarios: one switch score per phase; the phase with the highest
-  score is active (a change of phase is blended over ``blend_time`` s).
+* ``phase_scores`` (P) — scenarios with several phases: one switch score per phase; the phase with the
+  highest score is active (a change of phase is blended over ``blend_time`` s).
   Phases are priority orderings (hard joint bounds in all of them)::
 
       ReachGaze:   "reach>gaze", "gaze>reach"
       Avoid:       "avoid>reach>gaze", "avoid>gaze>reach", "gaze>avoid>reach"
 
-``action_mode="joint"`` bypasses the QP: the action is a bounded joint
-position target change, ``Δq = JOINT_STEP · a`` (rad) per env step, reached by
+``action_mode="joint"`` bypasses the QP: the action (layout ``{"joint_step": slice(0, nv)}``) is a bounded
+joint position target change, ``Δq = JOINT_STEP · a`` (rad) per env step, reached by
 a joint PD whose q̈ is clipped into the same joint bounds and tracked by the
 same computed-torque loop (the RL baseline without the task stack).
 Out-of-range actions are clipped; NaN/inf or a wrong shape raise ``ValueError``,
@@ -110,12 +117,15 @@ import pinocchio as pin
 from gymnasium import spaces
 
 import taskstack as ts
-from taskstack.solvers import check_solver
-from taskstack.collision import CollisionDistance, Obstacle
-
-from .scenes import ROBOT_SETUPS, SCENARIOS, SceneSample, panel_size, sample_scene
-from .tracking import CONTROL_MODES, JointTargetController, LimitExcess, TrackedExecution, substep_position_gap
 from taskstack import TorqueLimits
+from taskstack.collision import CollisionDistance, Obstacle
+from taskstack.robots import KNOWN_ROBOTS
+from taskstack.solvers import check_solver
+
+from .scenes import ENV_ROBOTS, SCENARIOS, SceneSample, panel_size, sample_scene
+from .stacks import (FLOOR_INFLUENCE_DISTANCE, FLOOR_SAFETY_DISTANCE, POSTURE_WEIGHT, STACK_EPSILON,  # noqa: F401
+                     build_stacks, floor_guard, floor_links)
+from .tracking import CONTROL_MODES, JointTargetController, LimitExcess, TrackedExecution, substep_position_gap
 from .world import PyBulletWorld
 
 ACTION_MODES = ("references", "joint")
@@ -140,32 +150,16 @@ GAZE_WEIGHT = 1.0
 #: π at worst), so the discounted rest of an episode is below 1.4 / (1 − γ) = 70 for γ ≤ 0.98 (50 steps:
 #: below 70 undiscounted too).
 COLLISION_PENALTY = 100.0
-#: Weight of the posture task inside the last level (relative to that level's task).
-POSTURE_WEIGHT = 1e-6
-#: Regularization ε of the env's stacks, relative to each level's scale (taskstack.TaskStack). Above the library's
-#: 1e-6: the last level's gaze rows have a scale of ~0.17, and with less damping of their nearly singular
-#: directions the UR5's wrist wound up chasing an unreachable gaze target (1 of 5 test scenes, seeds 0–4;
-#: 4e-5 and up settle it).
-STACK_EPSILON = 5e-5
+#: (POSTURE_WEIGHT, STACK_EPSILON and the floor's distances live with the stacks: taskstack.envs.stacks.)
 #: Smallest robot–obstacle distance (m) at the start configuration (scenes closer are redrawn).
 START_CLEARANCE = 0.08
 #: Joint acceleration limit (rad/s²) of the joint bounds (URDFs carry none; taskstack's default).
 ACCELERATION_LIMIT = 10.0
 #: Search radius (m) of the floor-contact check (:meth:`taskstack.envs.world.PyBulletWorld.floor_distance`).
 FLOOR_SEARCH = 0.01
-#: Safety and influence distances (m) of the avoidance term (DESIGN.md 2.6).
+#: Safety and influence distances (m) of the avoidance term (the design document, section 2.6).
 SAFETY_DISTANCE = 0.05
 INFLUENCE_DISTANCE = 0.15
-#: Safety and influence distances (m) of the floor term: the links' capsules (which enclose their meshes) keep
-#: off the floor plane z = 0 of the world.
-FLOOR_SAFETY_DISTANCE = 0.005
-FLOOR_INFLUENCE_DISTANCE = 0.10
-
-PHASES = {
-    "reach": ("reach",),
-    "reach_gaze": ("reach>gaze", "gaze>reach"),
-    "avoid": ("avoid>reach>gaze", "avoid>gaze>reach", "gaze>avoid>reach"),
-}
 
 
 def check_action(action, space: spaces.Box) -> np.ndarray:
@@ -233,17 +227,14 @@ def _check_render_size(render_size) -> tuple[int, int]:
     return int(width), int(height)
 
 
-def floor_links(robot) -> list[str]:
-    """The links of ``robot`` whose capsules keep off the floor: those with a collision shape whose parent joint
-    is the third or later. The base and the first link turn about the vertical at a fixed height; the second
-    (the upper arm) hangs from the shoulder at the base's height, its capsule within millimetres of the floor
-    when horizontal (the UR5's fitted capsule: 2 mm), and its lowest point is then its elbow end, which the
-    next link's capsule covers."""
-    from taskstack.collision import robot_collision_model
-
-    model = robot.model
-    return [link for link in robot_collision_model(robot).link_names
-            if model.frames[model.getFrameId(link)].parentJoint >= 3]
+def _bounded_coordinates(robot) -> np.ndarray:
+    """Mask of the configuration coordinates of 1-DoF joints (bool, shape (nq,)); a continuous joint's
+    (cos θ, sin θ) pair is False."""
+    mask = np.zeros(robot.nq, dtype=bool)
+    for joint in robot.model.joints[1:]:
+        if joint.nq == joint.nv:
+            mask[joint.idx_q : joint.idx_q + joint.nq] = True
+    return mask
 
 
 def _check_choice(name: str, value, choices) -> None:
@@ -256,8 +247,8 @@ class TaskStackEnv(gym.Env):
 
     Args:
         scenario: One of :data:`taskstack.envs.scenes.SCENARIOS` (set by the registered id).
-        robot: ``"panda"`` (default) or ``"ur5"`` (its avoid scenes' goals lie on one side, see
-            :data:`taskstack.envs.scenes.ROBOT_SETUPS`).
+        robot: A robot with a :class:`taskstack.robots.RobotSetup` (:data:`taskstack.envs.scenes.ENV_ROBOTS`):
+            ``"panda"`` (default), ``"ur5"``, ``"xarm7"``, ``"z1"``, ``"kinova"``, ...
         mode: Stack mode, ``"strict"`` (default, eq. 1.9) or ``"soft"`` (eq. 1.10).
         reward_type: ``"dense"`` (default) or ``"sparse"``.
         action_mode: ``"references"`` (default) or ``"joint"``.
@@ -295,8 +286,8 @@ class TaskStackEnv(gym.Env):
                  blend_time: float = 0.1, render_size: tuple[int, int] = (320, 240), solver: str = ts.DEFAULT_SOLVER,
                  success_speed: float = 0.1, reference: str = "workspace"):
         _check_choice("scenario", scenario, SCENARIOS)
-        if robot not in ROBOT_SETUPS:
-            raise ts.UnknownRobotError(robot, ROBOT_SETUPS, hint="robots with an environment setup")
+        if robot not in ENV_ROBOTS:
+            raise ts.UnknownRobotError(robot, ENV_ROBOTS, hint="robots with an environment setup (a RobotSetup)")
         _check_choice("mode", mode, STACK_MODES)
         _check_choice("reward_type", reward_type, REWARD_TYPES)
         _check_choice("action_mode", action_mode, ACTION_MODES)
@@ -318,7 +309,9 @@ class TaskStackEnv(gym.Env):
         check_solver(solver)
         self.solver = solver
         self.scenario = SCENARIOS[scenario]
-        self.setup = ROBOT_SETUPS[robot]
+        #: The robot's setup record (home posture, camera, workspace, scene scale) and its tool frame.
+        self.setup = KNOWN_ROBOTS[robot].setup
+        self.hand = KNOWN_ROBOTS[robot].end_frame
         self.robot_name = robot
         self.mode = mode
         self.reward_type = reward_type
@@ -333,12 +326,12 @@ class TaskStackEnv(gym.Env):
         self.control_steps = int(control_steps)
         #: Simulated time of one env step (s).
         self.dt = self.control_dt * self.control_steps
-        self.low = np.asarray(self.setup.low, dtype=float)
-        self.high = np.asarray(self.setup.high, dtype=float)
-        self.q0 = np.asarray(self.setup.q0, dtype=float)
+        self.low = np.asarray(self.setup.workspace.low, dtype=float)
+        self.high = np.asarray(self.setup.workspace.high, dtype=float)
 
         self.robot = ts.load_robot(robot)
-        self._hand_id = self.robot.frame_id(self.setup.hand)
+        self.q0 = self.robot.configuration(self.setup.home)
+        self._hand_id = self.robot.frame_id(self.hand)
         self.start = self.robot.update(self.q0).frame(self._hand_id).position.copy()
         self._build_controller(blend_time, physics_dt)
         self.world = PyBulletWorld(self.robot, render_mode=render_mode, time_step=physics_dt)
@@ -356,7 +349,7 @@ class TaskStackEnv(gym.Env):
     # ----------------------------------------------------------------- set-up
     def _build_controller(self, blend_time: float, physics_dt: float) -> None:
         robot, sc = self.robot, self.scenario
-        self.reach = ts.PositionTask(robot, self.setup.hand, self.start, kp=25.0, name="reach")
+        self.reach = ts.PositionTask(robot, self.hand, self.start, kp=25.0, name="reach")
         self.posture = ts.PostureTask(robot, self.q0, kp=1.0, name="posture")
         self.gaze = ts.GazeTask(robot, self.start + [0.1, 0.0, -0.3], kp=25.0, name="gaze") if sc.gaze else None
         self.panel = None
@@ -371,15 +364,8 @@ class TaskStackEnv(gym.Env):
             self.meter = self.avoid
         # The floor is an obstacle of every stack, above every task: the links that can move towards it (those
         # past the first joint, which turns about the vertical) keep their capsules off it.
-        floor = Obstacle.box([4.0, 4.0, 0.2], pin.SE3(np.eye(3), np.array([0.0, 0.0, -0.1])), name="floor")
-        # Every witness branch of a pair gets its row (witness_gap = d_influence): a link swinging down about
-        # its proximal joint brings its far end in fast while the near end sets the distance.
-        self.floor_guard = CollisionDistance(robot, [floor], links=floor_links(robot), self_collision=False,
-                                             witness_gap=FLOOR_INFLUENCE_DISTANCE,
-                                             safety_distance=FLOOR_SAFETY_DISTANCE,
-                                             influence_distance=FLOOR_INFLUENCE_DISTANCE, name="floor")
-        key = "avoid" if sc.avoid else ("reach_gaze" if sc.gaze else "reach")
-        self.phases = PHASES[key]
+        self.floor_guard = floor_guard(robot)
+        self.phases = sc.phases
         terms = {"reach": self.reach, "gaze": self.gaze, "avoid": self.avoid}
         # The margin keeps the joints as far inside their URDF limits as the physics' substeps can carry them
         # past the QP's one-step Euler prediction in one period (taskstack.envs.tracking.substep_position_gap): without
@@ -389,29 +375,16 @@ class TaskStackEnv(gym.Env):
                                            position_margin=substep_position_gap(self.control_dt, physics_dt,
                                                                                 ACCELERATION_LIMIT))
         self.torque_limits = TorqueLimits(robot)
-        hard = [self.joint_bounds, self.torque_limits]
-        stacks = {}
-        for phase in self.phases:
-            # The posture task regularizes the last level (weight POSTURE_WEIGHT) instead of taking a
-            # level of its own: one QP fewer per control step, and it still only uses what is left.
-            names = phase.split(">")
-            levels = [ts.Level(inequalities=[terms[n]], name=n) if n == "avoid" else ts.Level([terms[n]], name=n)
-                      for n in names[:-1]]
-            last = names[-1]
-            levels.append(ts.Level([terms[last], self.posture], weights=[1.0, POSTURE_WEIGHT], name=last)
-                          if last != "avoid" else ts.Level([self.posture], inequalities=[terms[last]], name=last))
-            if names[0] == "avoid":  # the floor joins the avoidance level; otherwise it gets a level above all
-                levels[0] = ts.Level(inequalities=[self.avoid, self.floor_guard], name="avoid")
-            else:
-                levels.insert(0, ts.Level(inequalities=[self.floor_guard], name="floor"))
-            weights = [10.0 ** -k for k in range(len(levels))]
-            stacks[phase] = ts.TaskStack(robot, levels, hard=hard, mode=self.mode, level_weights=weights,
-                                         solver=self.solver, epsilon=STACK_EPSILON)
+        stacks = build_stacks(robot, self.phases, terms, self.posture, self.floor_guard,
+                              [self.joint_bounds, self.torque_limits], mode=self.mode, solver=self.solver,
+                              epsilon=STACK_EPSILON)
         self.stacks = stacks
         if self.action_mode == "joint":
-            # Targets stay 0.05 rad inside the URDF limits: the PD's overshoot must not reach them.
-            self._joint_lower = robot.lower_position_limit + 0.05
-            self._joint_upper = robot.upper_position_limit - 0.05
+            # Targets stay 0.05 rad inside the URDF limits: the PD's overshoot must not reach them (a continuous
+            # joint's (cos, sin) coordinates have no limits).
+            bounded = _bounded_coordinates(robot)
+            self._joint_lower = np.where(bounded, robot.lower_position_limit + 0.05, -np.inf)
+            self._joint_upper = np.where(bounded, robot.upper_position_limit - 0.05, np.inf)
             self._controller = JointTargetController(robot, self.q0, bounds=self.joint_bounds)
             self.switching = None
         else:
@@ -442,10 +415,11 @@ class TaskStackEnv(gym.Env):
             "achieved_goal": spaces.Box(-bound, bound, (3,), np.float64),
             "desired_goal": spaces.Box(-bound, bound, (3,), np.float64),
         })
-        if self.action_mode == "joint":
-            n_act = nv
-        else:
-            n_act = 3 + ((3 + len(self.phases)) if sc.gaze else 0)
+        #: Where each block sits in the action vector (name → slice): the scenario's references blocks
+        #: (:meth:`taskstack.envs.scenes.Scenario.action_layout`), or ``joint_step`` in the joint action mode.
+        self.action_layout: dict[str, slice] = ({"joint_step": slice(0, nv)} if self.action_mode == "joint"
+                                                else sc.action_layout())
+        n_act = max(block.stop for block in self.action_layout.values())
         self.action_space = spaces.Box(-1.0, 1.0, (n_act,), np.float32)
 
     @property
@@ -586,19 +560,25 @@ class TaskStackEnv(gym.Env):
                            f"for robot {self.robot_name!r}: its setup does not fit the scene geometry")
 
     def _apply_action(self, action: np.ndarray) -> None:
+        layout = self.action_layout
         if self.action_mode == "joint":
             lo, hi = self._joint_lower, self._joint_upper
-            target = np.clip(self._controller.target + JOINT_STEP * action, lo, hi)
-            self._controller.set_target(target)
+            step = JOINT_STEP * action[layout["joint_step"]]
+            if self.robot.nq == self.robot.nv:
+                target = self._controller.target + step
+            else:  # continuous joints: the step moves along their unit circle
+                target = pin.integrate(self.robot.model, self._controller.target, step)
+            self._controller.set_target(np.clip(target, lo, hi))
             return
+        reference = action[layout["reference"]]
         if self.reference == "goal_offset":
-            self.reach.set_target(np.clip(self.scene.goal + REFERENCE_OFFSET * action[:3], self.low, self.high))
+            self.reach.set_target(np.clip(self.scene.goal + REFERENCE_OFFSET * reference, self.low, self.high))
         else:
-            self.reach.set_target(self.low + 0.5 * (action[:3] + 1.0) * (self.high - self.low))
-        if self.gaze is not None:
-            self.gaze.set_gaze_target(self.scene.inspect + GAZE_OFFSET * action[3:6])
-            scores = action[6:]
-            best = self.phases[int(np.argmax(scores))]
+            self.reach.set_target(self.low + 0.5 * (reference + 1.0) * (self.high - self.low))
+        if "gaze_offset" in layout:
+            self.gaze.set_gaze_target(self.scene.inspect + GAZE_OFFSET * action[layout["gaze_offset"]])
+        if "phase_scores" in layout:
+            best = self.phases[int(np.argmax(action[layout["phase_scores"]]))]
             if best != self.switching.phase:
                 self.switching.command(best)
 
@@ -663,8 +643,9 @@ class TaskStackEnv(gym.Env):
             # A three-quarter view from the goal's side of the arm (mirrored with the goal): the panel
             # does not hide the hand going over it.
             side = 1.0 if self.scene.goal[1] >= self.start[1] else -1.0
-            return self.world.render(width=width, height=height, target=(0.4, 0.0, 0.4), distance=1.25,
-                                     yaw=90.0 + side * 55.0, pitch=-25.0)
+            scale = self.setup.scene_scale  # the view scales with the scene
+            return self.world.render(width=width, height=height, target=(scale * 0.4, 0.0, scale * 0.4),
+                                     distance=scale * 1.25, yaw=90.0 + side * 55.0, pitch=-25.0)
         return None
 
     def _check_open(self, call: str) -> None:

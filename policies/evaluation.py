@@ -25,6 +25,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from taskstack.envs.scenes import ENV_ROBOTS
+
 #: Namespace of the registered ids; :func:`resolve_env_id` prefixes short ids with it.
 NAMESPACE = "TaskStack"
 
@@ -42,7 +44,7 @@ def resolve_env_id(env_id: str) -> str:
 
 #: ``gym.make`` keyword arguments the train/evaluate CLIs expose: (option, env keyword, choices, help).
 ENV_OPTIONS = (
-    ("--robot", "robot", ("panda", "ur5"), "env robot"),
+    ("--robot", "robot", ENV_ROBOTS, "env robot (the robots with a setup record, taskstack.robots.KNOWN_ROBOTS)"),
     ("--action-mode", "action_mode", ("references", "joint"), "env action mode"),
     ("--reward-type", "reward_type", ("dense", "sparse"), "env reward"),
     ("--stack-mode", "mode", ("strict", "soft"), "env task-stack mode ('mode')"),

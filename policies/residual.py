@@ -4,9 +4,10 @@ Residual policy learning (Silver et al. 2018; Johannink et al. 2019): the execut
 
     a_env = clip(a_scripted(obs) + s ⊙ a_agent, −1, 1)
 
-with ``a_agent ∈ [−1, 1]`` the agent's action and ``s`` a per-entry scale
-(:data:`RESIDUAL_SCALE`): ±0.3 on the reach reference, ±0.5 on the gaze-target offset and
-±2 on the switch scores (enough to overrule the scripted phase choice, whose scores are ±1).
+with ``a_agent ∈ [−1, 1]`` the agent's action and ``s`` a per-entry scale, one per block of the env's
+``action_layout`` (:data:`RESIDUAL_SCALE`): ±0.3 on the reach reference, ±0.5 on the gaze-target offset and
+±2 on the switch scores (enough to overrule the scripted phase choice, whose scores are ±1); a scenario
+without gaze or without several phases has no such block.
 With ``a_agent = 0`` it *is* the scripted policy (:class:`taskstack.policies.scripted.ScriptedPolicy`),
 so the agent starts from the baseline and can only be judged on what it adds (time to success).
 
@@ -38,8 +39,9 @@ from taskstack.envs.core import check_action
 
 from .scripted import ScriptedPolicy
 
-#: Scale of the agent's correction per action block: reference (3), gaze offset (3), switch scores (rest).
-RESIDUAL_SCALE = {"reference": 0.3, "gaze": 0.5, "scores": 2.0}
+#: Scale of the agent's correction per block of the env's ``action_layout``: the reach reference (3), the gaze
+#: target's offset (3) and the phase switch scores (one per phase).
+RESIDUAL_SCALE = {"reference": 0.3, "gaze_offset": 0.5, "phase_scores": 2.0}
 #: Hand–goal distance (m) below which the correction fades linearly to zero at the goal.
 FADE_RADIUS = 0.10
 
@@ -49,13 +51,14 @@ class ResidualScriptedEnv(gym.Wrapper):
 
     Args:
         env: A ``TaskStack/*`` env in the references action mode (made by ``gym.make``).
-        scale: Per-block scales (see :data:`RESIDUAL_SCALE`).
+        scale: Per-block scales overriding :data:`RESIDUAL_SCALE` (keys: blocks of the env's ``action_layout``).
         observe_base: Append the scripted action, leg one-hot and fade factor to ``observation``
             (see the module docstring); ``False`` gives the env's observation space unchanged.
         fade_radius: r_fade (m); 0 turns the fade off (the correction keeps its full scale).
 
     Raises:
-        ValueError: an env in the joint action mode (the scripted policy does not drive it).
+        ValueError: an env in the joint action mode (the scripted policy does not drive it), a ``scale`` key
+            that names no action block, or an action block without a scale.
     """
 
     def __init__(self, env: gym.Env, scale: dict | None = None, observe_base: bool = True,
@@ -66,11 +69,21 @@ class ResidualScriptedEnv(gym.Wrapper):
         self.policy = ScriptedPolicy(env)
         self.observe_base = bool(observe_base)
         self.fade_radius = float(fade_radius)
+        layout = self.policy.action_layout
+        unknown = sorted(set(scale or {}) - set(RESIDUAL_SCALE))
+        if unknown:
+            raise ValueError(f"unknown residual scale blocks {unknown}; valid: {', '.join(RESIDUAL_SCALE)}")
         s = dict(RESIDUAL_SCALE, **(scale or {}))
         n = env.action_space.shape[0]
-        self.scale = np.full(n, s["scores"])
-        self.scale[:3] = s["reference"]
-        self.scale[3:6] = s["gaze"]
+        #: Per-entry scale of the correction (unitless, in action units), block by block of the action layout.
+        self.scale = np.zeros(n)
+        covered = np.zeros(n, dtype=bool)
+        for block, entries in layout.items():
+            if block not in s:
+                raise ValueError(f"action block {block!r} has no residual scale; scaled blocks: {', '.join(s)}")
+            self.scale[entries], covered[entries] = s[block], True
+        if not covered.all():
+            raise ValueError(f"the action layout {layout} does not cover the {n} action entries")
         self.action_space = gym.spaces.Box(-1.0, 1.0, (n,), np.float32)
         if self.observe_base:
             inner = env.observation_space["observation"]

@@ -139,12 +139,13 @@ class ScriptedPolicy:
     * back to ``direct`` as soon as the hand has passed the panel's far face by
       ``clearance`` (or the straight segment is clear).
 
-    The gaze target is left on the inspection point (zero offset). The phase
-    is ``phase`` (default: the env's first, avoidance > reach > gaze) until
-    the hand is within ``settle_radius`` of the goal; then ``settle_phase``
-    (gaze above reach, below avoidance): near the goal the arm may rest
-    against the panel at d_s or a joint limit, and the camera, last in the
-    first ordering, would be left off target.
+    The action is written block by block into the env's ``action_layout``
+    (:meth:`taskstack.envs.scenes.Scenario.action_layout`), so any scenario's term mix works: the
+    ``reference`` block always; the ``gaze_offset`` block, if there is one, is left on the inspection
+    point (zero offset); with ``phase_scores`` the phase is ``phase`` (default: the env's first,
+    avoidance > reach > gaze) until the hand is within ``settle_radius`` of the goal; then
+    ``settle_phase`` (gaze above reach, below avoidance): near the goal the arm may rest against the
+    panel at d_s or a joint limit, and the camera, last in the first ordering, would be left off target.
 
     Args:
         env: A ``TaskStack/*`` environment (wrapped or not) in the references action mode.
@@ -170,6 +171,8 @@ class ScriptedPolicy:
         self.low, self.high = u.low.copy(), u.high.copy()
         self.reference_mode = getattr(u, "reference", "workspace")
         self.layout = dict(u.observation_layout)
+        #: The env's action layout (name → slice) the action is written into.
+        self.action_layout = dict(u.action_layout)
         self.phases = tuple(u.phases)
         self.action_dim = int(u.action_space.shape[0])
         self.has_gaze = "inspect" in self.layout
@@ -230,18 +233,20 @@ class ScriptedPolicy:
     def __call__(self, obs: dict) -> np.ndarray:
         """The env action (float32, in [-1, 1]) for one observation."""
         ref = self.reference(obs)
-        action = -np.ones(self.action_dim)
+        blocks = self.action_layout
+        action = np.zeros(self.action_dim)
         if self.reference_mode == "goal_offset":
             from taskstack.envs.core import REFERENCE_OFFSET
 
-            action[:3] = np.clip((ref - np.asarray(obs["desired_goal"])) / REFERENCE_OFFSET, -1.0, 1.0)
+            action[blocks["reference"]] = np.clip((ref - np.asarray(obs["desired_goal"])) / REFERENCE_OFFSET, -1.0, 1.0)
         else:
-            action[:3] = np.clip(2.0 * (ref - self.low) / (self.high - self.low) - 1.0, -1.0, 1.0)
-        if self.has_gaze:
-            action[3:6] = 0.0
+            action[blocks["reference"]] = np.clip(2.0 * (ref - self.low) / (self.high - self.low) - 1.0, -1.0, 1.0)
+        if "phase_scores" in blocks:  # the selected phase scores 1, the others -1
             near = np.linalg.norm(obs["observation"][self.layout["hand_position"]] - obs["desired_goal"])
             phase = self.settle_phase if near < self.settle_radius else self.phase
-            action[6 + self.phases.index(phase)] = 1.0
+            scores = -np.ones(len(self.phases))
+            scores[self.phases.index(phase)] = 1.0
+            action[blocks["phase_scores"]] = scores
         return action.astype(np.float32)
 
     def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):

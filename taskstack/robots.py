@@ -19,7 +19,7 @@ import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Iterable, NamedTuple, Sequence
 
 import numpy as np
 import pinocchio as pin
@@ -35,33 +35,129 @@ from .exceptions import (
 from .kinematics import Kinematics
 
 
+class CameraSpec(NamedTuple):
+    """Where a robot's wrist camera sits (the data of :class:`taskstack.tasks.gaze.CameraMount`).
+
+    Attributes:
+        frame: Parent frame of the camera (a frame of the controlled model).
+        position: Camera origin in ``frame`` (m).
+        rpy: Roll, pitch, yaw (rad, ``pin.rpy`` convention) of the camera in ``frame``; its optical axis is the
+            camera's z axis. ``(0, 0, 0)`` (default): the optical axis is ``frame``'s z axis.
+    """
+
+    frame: str
+    position: tuple[float, float, float]
+    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+class Workspace(NamedTuple):
+    """Boxes (m, the robot's base frame = the world of the environments) a robot works in.
+
+    Attributes:
+        low, high: Corners of the box the reach reference lives in.
+        goal_low, goal_high: Corners of the box of free-space goals (inside the first, where the hand can
+            reach a point and look down at the table from it).
+    """
+
+    low: tuple[float, float, float]
+    high: tuple[float, float, float]
+    goal_low: tuple[float, float, float]
+    goal_high: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class RobotSetup:
+    """How a task (the environments, the demos) uses an arm: everything an arm needs to join every env id.
+
+    The tool frame is the robot's :attr:`RobotSpec.end_frame`; the environments derive every length of their
+    scenes from ``workspace`` and ``scene_scale`` (``taskstack.envs.scenes``).
+
+    Attributes:
+        home: Start posture, one joint angle (rad) per controlled joint in model order (a continuous joint's
+            angle too; :meth:`RobotModel.configuration` turns them into ``q``). The tool is above the
+            table, its approach axis pointing down.
+        camera: The wrist camera (its optical axis along the tool's approach axis).
+        workspace: The reference and goal boxes.
+        scene_scale: Length scale of the robot's scenes relative to the Panda's (1): panel, goal distances and
+            the moving panel's stroke scale with it.
+        panel_fraction: Where the avoid scenes' panel stands on the start→goal segment (fraction of the way,
+            in (0, 1); default 0.5). The UR5's 0.55 keeps the panel 8 cm from its forearm at the start.
+
+    Raises:
+        InvalidParameterError: non-finite or empty boxes, a goal box outside the reference box, or a
+            scale that is not finite and > 0, or a panel fraction outside (0, 1).
+    """
+
+    home: tuple[float, ...]
+    camera: CameraSpec
+    workspace: Workspace
+    scene_scale: float = 1.0
+    panel_fraction: float = 0.5
+
+    def __post_init__(self):
+        if not np.all(np.isfinite(self.home)):
+            raise InvalidParameterError(f"home posture must be finite joint angles (rad), got {self.home!r}")
+        if not isinstance(self.camera, CameraSpec):
+            raise InvalidParameterError(f"camera must be a CameraSpec(frame, position, rpy), got {self.camera!r}")
+        low, high, goal_low, goal_high = (np.asarray(b, dtype=float) for b in self.workspace)
+        if any(b.shape != (3,) or not np.all(np.isfinite(b)) for b in (low, high, goal_low, goal_high)):
+            raise InvalidParameterError(f"workspace boxes must be 3 finite coordinates (m), got {self.workspace!r}")
+        if not (np.all(low < high) and np.all(goal_low < goal_high)
+                and np.all(low <= goal_low) and np.all(goal_high <= high)):
+            raise InvalidParameterError(f"workspace needs low < high and the goal box inside it, got {self.workspace!r}")
+        if not (np.isfinite(self.scene_scale) and self.scene_scale > 0):
+            raise InvalidParameterError(f"scene_scale must be finite and > 0, got {self.scene_scale!r}")
+        if not 0.0 < self.panel_fraction < 1.0:
+            raise InvalidParameterError(f"panel_fraction must lie in (0, 1), got {self.panel_fraction!r}")
+
+
 @dataclass(frozen=True)
 class RobotSpec:
     """Where an example-robot-data arm lives and how it is used by default.
 
     Attributes:
         urdf: URDF path relative to ``share/example-robot-data/robots``.
-        end_frame: Default end-effector frame name (used by demos).
+        end_frame: Default end-effector (tool) frame name (used by demos and the environments).
         locked_joints: Joints locked by default (fingers, grippers).
         srdf: SRDF path relative to the same directory, if the robot ships one.
+        setup: Home posture, wrist camera, workspace and scene scale (:class:`RobotSetup`), if the robot has
+            them: such a robot has a default camera (:func:`taskstack.default_camera`) and joins every
+            environment id (:data:`SETUP_ROBOTS`).
     """
 
     urdf: str
     end_frame: str
     locked_joints: tuple[str, ...] = ()
     srdf: str | None = None
+    setup: RobotSetup | None = None
 
 
-#: Arms of example-robot-data known by name.
+#: Arms of example-robot-data known by name. A :class:`RobotSetup` is all an arm needs to join the environments
+#: (and its test parameter: the tests parametrize over :data:`SETUP_ROBOTS`).
 KNOWN_ROBOTS: dict[str, RobotSpec] = {
     "ur3": RobotSpec("ur_description/urdf/ur3_robot.urdf", "tool0", srdf="ur_description/srdf/ur5.srdf"),
-    "ur5": RobotSpec("ur_description/urdf/ur5_robot.urdf", "tool0", srdf="ur_description/srdf/ur5.srdf"),
+    # UR5: its avoid scenes' goals lie on the -y side only (on the +y side they leave the workspace box,
+    # taskstack.envs.scenes.avoid_sides); the panel at 55 % of the way keeps 8 cm from the forearm at the start.
+    "ur5": RobotSpec(
+        "ur_description/urdf/ur5_robot.urdf", "tool0", srdf="ur_description/srdf/ur5.srdf",
+        setup=RobotSetup(
+            home=(0.0, -1.2, 1.4, -1.5, -1.5, 0.3),
+            camera=CameraSpec("tool0", (0.0, 0.06, 0.02)),
+            workspace=Workspace((0.25, -0.45, 0.1), (0.8, 0.55, 0.75), (0.35, -0.3, 0.15), (0.7, 0.45, 0.5)),
+            panel_fraction=0.55,
+        ),
+    ),
     "ur10": RobotSpec("ur_description/urdf/ur10_robot.urdf", "tool0", srdf="ur_description/srdf/ur5.srdf"),
     "panda": RobotSpec(
         "panda_description/urdf/panda.urdf",
         "panda_hand_tcp",
         locked_joints=("panda_finger_joint1", "panda_finger_joint2"),
         srdf="panda_description/srdf/panda.srdf",
+        setup=RobotSetup(
+            home=(0.0, -0.4, 0.0, -2.2, 0.0, 1.9, 0.8),
+            camera=CameraSpec("panda_hand", (0.05, 0.0, 0.04)),  # on the hand, along the gripper's approach axis
+            workspace=Workspace((0.2, -0.55, 0.1), (0.8, 0.55, 0.85), (0.3, -0.35, 0.2), (0.6, 0.35, 0.6)),
+        ),
     ),
     "xarm7": RobotSpec("xarm_description/urdf/xarm7.urdf", "link_eef", srdf="xarm_description/srdf/xarm7.srdf"),
     "z1": RobotSpec(
@@ -73,6 +169,21 @@ KNOWN_ROBOTS: dict[str, RobotSpec] = {
         "kinova_description/robots/kinova.urdf", "j2s6s200_end_effector", srdf="kinova_description/srdf/kinova.srdf"
     ),
 }
+
+#: The known robots with a :class:`RobotSetup`, in table order: every environment id takes each of them.
+SETUP_ROBOTS: tuple[str, ...] = tuple(name for name, spec in KNOWN_ROBOTS.items() if spec.setup is not None)
+
+
+def robot_setup(name: str) -> RobotSetup:
+    """The :class:`RobotSetup` of a known robot.
+
+    Raises:
+        UnknownRobotError: ``name`` has no setup (the message lists those that do).
+    """
+    spec = KNOWN_ROBOTS.get(name) if isinstance(name, str) else None
+    if spec is None or spec.setup is None:
+        raise UnknownRobotError(name, SETUP_ROBOTS, hint="robots with a setup (home posture, camera, workspace)")
+    return spec.setup
 
 
 def example_robot_data_share() -> Path:
@@ -250,6 +361,52 @@ class RobotModel:
             return rng.uniform(lo, hi)
         # Unbounded (e.g. continuous) joints: integrate a random tangent vector from neutral.
         return pin.integrate(self.model, self.neutral(), rng.uniform(-np.pi, np.pi, self.model.nv))
+
+    def configuration(self, angles) -> np.ndarray:
+        """``q`` (shape (nq,)) of joint angles ``angles`` (rad or m, one per velocity coordinate, shape (nv,)).
+
+        A 1-DoF joint's coordinate is its angle; a continuous joint (nq = 2, pinocchio's unit-circle
+        ``RUBX/Y/Z``) gets ``(cos θ, sin θ)``. With only 1-DoF joints, ``q`` is ``angles`` itself.
+
+        Raises:
+            InvalidParameterError: not nv finite values, or a joint kind without an angle (nq > 2).
+        """
+        angles = as_vector("joint angles", angles, self.nv)
+        if self.model.nq == self.model.nv:
+            return angles.copy()
+        q = np.empty(self.nq)
+        for joint in self.model.joints[1:]:
+            a = angles[joint.idx_v : joint.idx_v + joint.nv]
+            if joint.nq == joint.nv:
+                q[joint.idx_q : joint.idx_q + joint.nq] = a
+            elif joint.nq == 2 and joint.nv == 1:
+                q[joint.idx_q : joint.idx_q + 2] = np.cos(a[0]), np.sin(a[0])
+            else:
+                raise InvalidParameterError(f"robot {self.name!r}: joint {joint.shortname()} (nq={joint.nq}, "
+                                            f"nv={joint.nv}) has no joint angle")
+        return q
+
+    def angles(self, q) -> np.ndarray:
+        """Joint angles (rad or m, shape (nv,)) of a configuration ``q``: the inverse of :meth:`configuration`
+        (a continuous joint's angle in (−π, π]).
+
+        Raises:
+            InvalidParameterError: not nq finite values, or a joint kind without an angle.
+        """
+        q = as_vector("q", q, self.nq)
+        if self.model.nq == self.model.nv:
+            return q.copy()
+        angles = np.empty(self.nv)
+        for joint in self.model.joints[1:]:
+            c = q[joint.idx_q : joint.idx_q + joint.nq]
+            if joint.nq == joint.nv:
+                angles[joint.idx_v : joint.idx_v + joint.nv] = c
+            elif joint.nq == 2 and joint.nv == 1:
+                angles[joint.idx_v] = np.arctan2(c[1], c[0])
+            else:
+                raise InvalidParameterError(f"robot {self.name!r}: joint {joint.shortname()} (nq={joint.nq}, "
+                                            f"nv={joint.nv}) has no joint angle")
+        return angles
 
     def check_configuration(self, q, v=None) -> tuple[np.ndarray, np.ndarray]:
         """Validate (q, v) shapes and finiteness; return them as float arrays (v defaults to zeros)."""

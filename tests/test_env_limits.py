@@ -175,7 +175,7 @@ def test_a_joint_target_driven_into_the_floor_ends_the_episode_as_a_collision():
     finally:
         env.close()
     assert terminated and info["floor_collision"] and info["collision"]
-    assert reward <= -taskstack.envs.core.COLLISION_PENALTY
+    assert reward <= -envs.core.COLLISION_PENALTY
     assert floor <= 0.0
     assert reader.contacts == 0 and reader.ratio <= SPEED_RATIO_BOUND
 
@@ -188,6 +188,7 @@ def test_floor_distance_counts_only_the_moving_links_and_is_bounded_by_their_box
     gives the radius back."""
     import taskstack as ts
     from taskstack.envs.world import PyBulletWorld
+    from taskstack.robots import robot_setup
 
     model = ts.load_robot(robot)
     world = PyBulletWorld(model)
@@ -196,7 +197,7 @@ def test_floor_distance_counts_only_the_moving_links_and_is_bounded_by_their_box
         fixed = [j for j in range(-1, pybullet.getNumJoints(world.body, physicsClientId=cid))
                  if j not in world.moving_links]
         assert fixed and world.moving_links
-        world.reset(np.asarray(taskstack.envs.scenes.ROBOT_SETUPS[robot].q0))
+        world.reset(model.configuration(robot_setup(robot).home))
         assert 0.0 < world.floor_distance(1.0) < 1.0
         assert world.floor_distance(1e-3) == 1e-3
         for _ in range(20):

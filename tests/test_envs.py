@@ -108,17 +108,19 @@ def test_avoid_goals_are_reachable_and_the_panel_stands_between(robot):
     """Avoid scenes on 200 seeds: goals inside the workspace box and well within the arm's reach (the
     UR5's on its −y side only), the panel's centre between the start and the goal along ``lateral``."""
     import taskstack as ts
-    from taskstack.envs.scenes import ROBOT_SETUPS, SCENARIOS, sample_scene
+    from taskstack.envs.scenes import LATERAL, SCENARIOS, sample_scene
 
-    setup = ROBOT_SETUPS[robot]
+    from taskstack.robots import KNOWN_ROBOTS, robot_setup
+
+    setup = robot_setup(robot)
     model = ts.load_robot(robot)
-    start = model.update(np.asarray(setup.q0)).frame(model.frame_id(setup.hand)).position
-    lateral = np.asarray(setup.lateral)
+    start = model.update(model.configuration(setup.home)).frame(model.frame_id(KNOWN_ROBOTS[robot].end_frame)).position
+    lateral = np.asarray(LATERAL)
     rng = np.random.default_rng(0)
     sides = set()
     for _ in range(200):
         scene = sample_scene(SCENARIOS["reach_gaze_avoid"], setup, start, rng)
-        assert np.all(scene.goal >= setup.low) and np.all(scene.goal <= setup.high)
+        assert np.all(scene.goal >= setup.workspace.low) and np.all(scene.goal <= setup.workspace.high)
         assert np.linalg.norm(scene.goal[:2]) < 0.78  # UR5 reach ~0.85 m, Panda ~0.85 m
         along = (scene.goal - start).dot(lateral)
         sides.add(np.sign(along))

@@ -27,6 +27,7 @@ import pinocchio as pin
 from .._validation import as_rotation, as_vector
 from ..exceptions import InvalidParameterError, UnknownRobotError
 from ..kinematics import Kinematics
+from ..robots import KNOWN_ROBOTS
 from .base import LeastSquaresTerm
 from .reach import DirectionTask
 from .._fastmath import cross
@@ -39,16 +40,21 @@ class CameraMount(NamedTuple):
     placement: pin.SE3
 
 
-#: Default wrist cameras: Panda — on the hand, looking along the gripper's approach axis;
-#: UR5 — on the flange (tool0), looking along its normal. Offsets in m.
-DEFAULT_CAMERAS: dict[str, CameraMount] = {
-    "panda": CameraMount("panda_hand", pin.SE3(np.eye(3), np.array([0.05, 0.0, 0.04]))),
-    "ur5": CameraMount("tool0", pin.SE3(np.eye(3), np.array([0.0, 0.06, 0.02]))),
-}
+def camera_mount(spec) -> CameraMount:
+    """The :class:`CameraMount` of a :class:`taskstack.robots.CameraSpec` (frame, origin in m, roll-pitch-yaw in rad)."""
+    rotation = np.eye(3) if not any(spec.rpy) else pin.rpy.rpyToMatrix(*(float(a) for a in spec.rpy))
+    return CameraMount(spec.frame, pin.SE3(rotation, np.array(spec.position, dtype=float)))
+
+
+#: Default wrist cameras, one per robot with a setup (:data:`taskstack.robots.KNOWN_ROBOTS`, its ``camera``):
+#: e.g. the Panda's on the hand, looking along the gripper's approach axis; the UR5's on the flange (tool0),
+#: looking along its normal.
+DEFAULT_CAMERAS: dict[str, CameraMount] = {name: camera_mount(spec.setup.camera)
+                                           for name, spec in KNOWN_ROBOTS.items() if spec.setup is not None}
 
 
 def default_camera(robot) -> CameraMount:
-    """The default camera of ``robot`` (by its name).
+    """The default camera of ``robot`` (by its name): the ``camera`` of its :class:`taskstack.robots.RobotSetup`.
 
     Raises:
         UnknownRobotError: the robot has no default camera; give a CameraMount.
@@ -65,7 +71,7 @@ class GazeTask(DirectionTask):
     Args:
         robot: The :class:`~taskstack.robots.RobotModel`.
         target: Point to look at, in the world frame A (m).
-        camera: A :class:`CameraMount`; default :func:`default_camera` (Panda, UR5).
+        camera: A :class:`CameraMount`; default :func:`default_camera` (the robots with a setup).
         length: ``L`` (m), distance of the second axis point; scales the weight.
         kp, kd, weight, name: as in :class:`~taskstack.tasks.task_points.TaskPoints`.
 
