@@ -248,7 +248,7 @@ class TaskStackEnv(gym.Env):
     Args:
         scenario: One of :data:`taskstack.envs.scenes.SCENARIOS` (set by the registered id).
         robot: A robot with a :class:`taskstack.robots.RobotSetup` (:data:`taskstack.envs.scenes.ENV_ROBOTS`):
-            ``"panda"`` (default), ``"ur5"``, ``"xarm7"``, ``"z1"``, ``"kinova"``, ...
+            ``"panda"`` (default) or ``"ur5"``; giving another arm a setup record adds it.
         mode: Stack mode, ``"strict"`` (default, eq. 1.9) or ``"soft"`` (eq. 1.10).
         reward_type: ``"dense"`` (default) or ``"sparse"``.
         action_mode: ``"references"`` (default) or ``"joint"``.

@@ -275,12 +275,15 @@ class KinematicTask(Task):
         tk = self.task_kinematics(kin)
         if not self._checked:
             self._check_shapes(tk)
+        error, error_rate, jacobian, drift, reference_acceleration = tk
         kp, kd = self.kp, self.kd
         if kp.ndim == 1 and kd.ndim == 1:
-            b = -kp * tk.error - kd * tk.error_rate + tk.reference_acceleration - tk.drift
+            b = reference_acceleration - (kp * error + kd * error_rate)
         else:
-            b = -apply_gain(kp, tk.error) - apply_gain(kd, tk.error_rate) + tk.reference_acceleration - tk.drift
-        return LeastSquaresTerm(tk.jacobian, b, self.W, self.sqrt_W, tk.error, tk.error_rate)
+            b = reference_acceleration - (apply_gain(kp, error) + apply_gain(kd, error_rate))
+        if type(drift) is not float or drift != 0.0:  # a flat task (drift 0.0) skips one array operation
+            b = b - drift
+        return LeastSquaresTerm(jacobian, b, self.W, self.sqrt_W, error, error_rate)
 
     def _check_shapes(self, tk: TaskKinematics) -> None:
         m = self.dim

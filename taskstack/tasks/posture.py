@@ -57,6 +57,7 @@ class PostureTask(KinematicTask):
             idx = np.array(idx_list)
         super().__init__(robot.nv, len(idx), kp=kp, kd=kd, weight=weight, name=name)
         self.indices = idx
+        self._every_joint = np.array_equal(idx, np.arange(robot.nv))  # the step then skips two selections
         self.S = np.eye(robot.nv)[idx]
         self.q_ref = None if q_ref is None else as_vector("q_ref", q_ref, robot.nq)
         self.v_ref = np.zeros(robot.nv)
@@ -74,6 +75,9 @@ class PostureTask(KinematicTask):
         """``e = S (q ⊖ q_ref)``, ``ė = S (v − v_ref)``, ``J = S``, no drift, ``ẍ_ref = S a_ref``."""
         if self.q_ref is None:
             self.q_ref = kin.q.copy()
-        idx = self.indices
-        e = pin.difference(self.robot.model, self.q_ref, kin.q)[idx]
-        return TaskKinematics(e, (kin.v - self.v_ref)[idx], self.S, 0.0, self.a_ref[idx])
+        e = pin.difference(self.robot.model, self.q_ref, kin.q)
+        e_dot, a_ref = kin.v - self.v_ref, self.a_ref
+        if not self._every_joint:
+            idx = self.indices
+            e, e_dot, a_ref = e[idx], e_dot[idx], a_ref[idx]
+        return TaskKinematics(e, e_dot, self.S, 0.0, a_ref)
