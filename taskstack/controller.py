@@ -17,6 +17,7 @@ from .exceptions import InvalidParameterError
 from .inequalities import InequalityTerm
 from .solvers.backends import DEFAULT_SOLVER, QPBackend
 from .stack import Level, TaskStack
+from .stack.levels import level_weights
 from .tasks.base import Task
 
 
@@ -59,7 +60,7 @@ class SoftController(TaskStack):
     @property
     def weights(self) -> list[float]:
         """The tasks' weights, in task order."""
-        return list(self.levels[0].weights)
+        return list(level_weights(self.levels[0]))
 
     @staticmethod
     def _parse_weights(weights, names) -> list[float]:

@@ -253,7 +253,7 @@ class RobotModel:
         full_model: pin.Model,
         model: pin.Model,
         locked_joints: dict[str, np.ndarray],
-        package_dirs: Sequence[Path],
+        package_dirs: Sequence[str | os.PathLike],
         end_frame: str | None = None,
         srdf_path: Path | None = None,
     ):

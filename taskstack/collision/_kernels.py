@@ -56,6 +56,7 @@ milliseconds.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -97,7 +98,7 @@ _B_SIDE = np.int64(1)
 
 # The 3-vector helpers are inlined at numba's IR level (a little faster than leaving it to LLVM). The larger steps are
 # not: inlined at the IR level into the evaluation's several call sites they made its compilation take ~3 minutes.
-_INLINE = dict(cache=True, nogil=True, inline="always")
+_INLINE: dict[str, Any] = dict(cache=True, nogil=True, inline="always")  # numba.njit keyword arguments
 
 
 # ---------------------------------------------------------------- 3-vectors (tuples)

@@ -415,7 +415,7 @@ class CollisionDistance(InequalityTerm):
     def _allocate(self, n_bodies: int) -> None:
         """Per-step state and the kernels' buffers."""
         P = self.n_pairs
-        self._data = None  # the data of the Kinematics last evaluated (see _update_robot)
+        self._data: pin.Data | None = None  # the data of the Kinematics last evaluated (see _update_robot)
         self._H = np.zeros((len(self._moving_joints) + 1, 4, 4))  # joint placements per slot (slot 0: the world)
         self._H[0] = np.eye(4)
         self._oMi_refs: list = []
@@ -430,8 +430,8 @@ class CollisionDistance(InequalityTerm):
         self._dsq = np.zeros(P)
         self._narrow_out = np.zeros((P, N_OUT))
         self._status = np.zeros(P, dtype=np.int8)
-        self._cache_key = None
-        self._cache_kin = None
+        self._cache_key: tuple[bytes, bytes, int] | None = None  # (q bytes, v bytes, sum of obstacle versions)
+        self._cache_kin: Kinematics | None = None
         self._cache: _Evaluation | None = None
         self.active_pairs = np.zeros(0, dtype=np.intp)
         self.n_closest = 0
@@ -489,7 +489,7 @@ class CollisionDistance(InequalityTerm):
         # observation, then again for the next control step) reuses the evaluation. The cache holds
         # the Kinematics object (not its id, which Python may reuse); obstacle versions only grow.
         key = (kin.q.tobytes(), kin.v.tobytes(), sum([o.version for o in self.obstacles]))
-        if kin is self._cache_kin and key == self._cache_key:
+        if kin is self._cache_kin and key == self._cache_key and self._cache is not None:
             return self._cache
         self._cache_kin = kin
         ev = self._evaluate_state(kin)
@@ -502,7 +502,7 @@ class CollisionDistance(InequalityTerm):
         """Steps 1–4 of the module docstring at ``kin``'s state: one compiled call."""
         self._sync_obstacles()
         self._update_robot(kin)
-        data = self._data
+        data = kin.data  # the data _update_robot took its references from
         cand, ids, n_closest, C, R = _kernels.evaluate(
             self._H, self._core_local, self._Rt_local, self._robot_slot, self._CU, self._Rt, self._I, self._K,
             self._broad_sq, self._prev, data.J, data.dJ, kin.v, self._masks, self._obs,

@@ -124,7 +124,7 @@ def fcl_distance(shape_a: Shape, pose_a: pin.SE3, shape_b: Shape, pose_b: pin.SE
     wa, wb = (np.array(w2), np.array(w1)) if swap else (np.array(w1), np.array(w2))
     n = normal_from_witness(d, wa, wb, tol)
     fallback = n is None
-    if fallback:
+    if n is None:
         (ca, ua), (cb, ub) = world_cores((shape_a, shape_b), (pose_a, pose_b))[0]
         n = np.array(_kernels.core_direction(tuple(ca), tuple(ua), tuple(cb), tuple(ub)))
     return Proximity(float(d), wa, wb, n, fallback)

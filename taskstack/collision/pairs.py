@@ -67,7 +67,7 @@ def srdf_configurations(robot, srdf_path=None) -> dict[str, np.ndarray]:
     except (OSError, ET.ParseError) as exc:
         raise AssetNotFoundError(f"cannot read SRDF {path}: {exc}") from exc
     model = robot.model
-    out = {}
+    out: dict[str, np.ndarray] = {}
     for state in root.iter("group_state"):
         q = pin.neutral(model)
         touched = False
@@ -153,8 +153,8 @@ def select_self_collision_pairs(robot, collision_model: RobotCollisionModel | No
     configs = {"neutral": pin.neutral(model)}
     if srdf_path is not None:
         configs.update({f"SRDF state {k!r}": v for k, v in srdf_configurations(robot, srdf_path).items()})
-    for name, q in (configurations or {}).items():
-        q = np.asarray(q, dtype=float)
+    for name, q_given in (configurations or {}).items():
+        q = np.asarray(q_given, dtype=float)
         if q.shape != (model.nq,) or not np.all(np.isfinite(q)):
             raise InvalidParameterError(f"configuration {name!r} must be a finite vector of size {model.nq}, got {q}")
         configs[name] = q

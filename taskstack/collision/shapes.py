@@ -350,13 +350,15 @@ def fit_capsule(points, radii=None, source: str = "capsule fit") -> Shape:
     if len(pts) < 2 or np.ptp(pts, axis=0).max() < 1e-9:
         return Shape.sphere(max(float(rad.max()), 1e-6), pin.SE3(np.eye(3), centre), source=source)
     _, vecs = np.linalg.eigh(np.cov((pts - centre).T) + 1e-15 * np.eye(3))
-    best = None
+    best: tuple[np.ndarray, np.ndarray, np.ndarray, float, float, np.ndarray, float] | None = None
     for k in (2, 1, 0):  # principal axis first
         axis = vecs[:, k]
         e1, e2 = vecs[:, (k + 1) % 3], vecs[:, (k + 2) % 3]
         R, L, mid, volume = _capsule_along(pts, rad, centre, axis, e1, e2)
         if best is None or volume < best[-1] * (1.0 - 1e-6):
             best = (axis, e1, e2, R, L, mid, volume)
+    if best is None:  # the first axis always sets it
+        raise RuntimeError("no capsule axis was tried (a bug of fit_capsule)")
     axis, e1, e2, R, L, mid, _ = best
     if L < 1e-4:  # a capsule without a segment is a sphere (the shorter description)
         return Shape.sphere(R + 0.5 * L, pin.SE3(np.eye(3), mid), source=source)

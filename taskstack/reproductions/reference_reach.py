@@ -37,6 +37,7 @@ import pinocchio as pin
 
 from ..analysis import overshoot, path_length_ratio, rotation_angle, settle_time
 from ..controller import SoftController
+from ..exceptions import InvalidParameterError
 from ..robots import RobotModel, load_robot
 from ..simulation import Trajectory, frame_poses, simulate
 from ..tasks import PoseTask, SE3Task
@@ -122,7 +123,10 @@ def run_reference(duration: float = 6.0, dt: float = 0.01, progress: bool = Fals
 
 def point_positions(ref: ReferenceReach) -> np.ndarray:
     """World positions of the task points (m) at each step, shape (T, 3, 3): reference + logged error."""
-    return ref.pose_task.reference[0][None] + ref.task_points.traj.point_errors(ref.pose_task.name)
+    positions = ref.pose_task.reference[0]
+    if positions is None:
+        raise InvalidParameterError(f"task {ref.pose_task.name!r} has no reference positions: its target was never set")
+    return positions[None] + ref.task_points.traj.point_errors(ref.pose_task.name)
 
 
 def summarize(ref: ReferenceReach) -> dict:

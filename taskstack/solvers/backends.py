@@ -35,7 +35,7 @@ import enum
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit
@@ -385,6 +385,8 @@ def _confirm_with_dual_active_set(H, g, A, b, rows: _Rows) -> QPResult | None:
         return QPResult(np.zeros(n), SolveStatus.INFEASIBLE, raw.iterations,
                         "dual_active_set: Farkas vector verified", None, DualActiveSetBackend.name, 0, None)
     if raw.status is SolveStatus.OPTIMAL:
+        if raw.x is None:
+            raise RuntimeError("dual_active_set claims an optimum without a point (a bug of its kernel wrapper)")
         z = _unscaled_duals(raw.duals, rows)
         cert = certify(H, g, rows.C_all, rows.lo_all, rows.hi_all, raw.x, z, INF)
         if cert.ok:
@@ -457,7 +459,7 @@ class ProxQPBackend(QPBackend):
         self._proxqp = proxsuite.proxqp
         self.eps_abs = eps_abs
         self.max_iter = max_iter
-        self._problems: dict[tuple[int, int, int], object] = {}
+        self._problems: dict[tuple[int, int, int], Any] = {}  # proxsuite.proxqp.dense.QP (no stubs)
         self._initialized: set[tuple[int, int, int]] = set()
         super().__init__(fallback)
 
@@ -589,7 +591,7 @@ class DaqpBackend(QPBackend):
             np.ascontiguousarray(H), np.ascontiguousarray(g), np.ascontiguousarray(M), upper, lower, sense,
             iter_limit=self.iter_limit, primal_tol=1e-11,  # its default 1e-6 leaves rows the certificate rejects
         )
-        iters = int(info.get("iterations", info.get("iter", 0))) if isinstance(info, dict) else 0
+        iters = int(info["iterations"] if "iterations" in info else info.get("iter", 0)) if isinstance(info, dict) else 0
         if exitflag > 0:
             lam = np.asarray(info.get("lam"), dtype=float).reshape(-1) if isinstance(info, dict) else None
             duals = None if lam is None or lam.size != M.shape[0] else np.concatenate((lam[C.shape[0]:],
@@ -611,7 +613,7 @@ class QpsolversBackend(QPBackend):
 
     def _solve(self, H, g, A, b, C, l, u) -> RawSolution:  # noqa: E741
         G = h = None
-        lo = hi = None
+        lo = hi = np.zeros(0, dtype=np.intp)  # rows of C with a finite lower / upper bound
         if C is not None:
             lo = np.flatnonzero(l > -INF)
             hi = np.flatnonzero(u < INF)

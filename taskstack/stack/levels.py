@@ -47,6 +47,28 @@ class Level:
             raise InvalidParameterError(f"level {self.name!r}: task weights must be finite and >= 0, got {bad}")
 
 
+def level_name(lvl: Level) -> str:
+    """The level's name: set by :func:`as_level` on every level of a stack (``"level k"`` unless given).
+
+    Raises:
+        InvalidParameterError: a level that never went through :func:`as_level` and has no name.
+    """
+    if lvl.name is None:
+        raise InvalidParameterError("an unnamed level: a stack names its levels with as_level")
+    return lvl.name
+
+
+def level_weights(lvl: Level) -> list[float]:
+    """The level's task weights (one per task, ≥ 0, unitless), as :class:`Level` stores them after its checks.
+
+    Raises:
+        InvalidParameterError: a level whose weights were set to None after construction.
+    """
+    if lvl.weights is None:
+        raise InvalidParameterError(f"level {lvl.name!r} has no task weights (None after construction)")
+    return lvl.weights
+
+
 def as_level(item, index: int) -> Level:
     """``item`` as a :class:`Level` named ``"level {index}"`` unless it has a name: a Level, a task, an
     inequality term, or a sequence of tasks and terms.

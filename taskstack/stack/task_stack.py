@@ -63,7 +63,7 @@ from ..solvers.backends import (DEFAULT_SOLVER, INF, DualActiveSetBackend, QPBac
 from ..solvers.certificate import TOLERANCE
 from ..tasks.base import LeastSquaresTerm, Task, is_identity_weight
 from . import _kernels as K
-from .levels import Level, LevelReport, StackOutput, as_level
+from .levels import Level, LevelReport, StackOutput, as_level, level_name, level_weights
 
 MODES = ("strict", "soft")
 _EMPTY = np.zeros(0)
@@ -194,7 +194,7 @@ class TaskStack:
         self._solver_spec = solver
         self._settings = settings
         self._backends: dict[object, QPBackend] = {}
-        self._backend_key = None
+        self._backend_key: tuple[str, int] | None = None  # (mode, number of levels) of _level_backend_list
         self.statistics = StackStatistics()
         self._B: np.ndarray | None = None  # weighted task rows of every level, laid out by _plan
         self._layouts: dict[tuple, _Layout] = {}
@@ -286,7 +286,7 @@ class TaskStack:
         if hard.C.shape[0] and not K.inequality_rows_finite(hard.C, hard.lower, hard.upper):
             # Safety rows are unknown: nothing can be trusted, every level reports it.
             nan = SolveStatus.NON_FINITE_INPUT
-            reports = [LevelReport(lvl.name, nan, math.nan, 0.0, math.nan, 0) for lvl in self.levels]
+            reports = [LevelReport(level_name(lvl), nan, math.nan, 0.0, math.nan, 0) for lvl in self.levels]
             return StackOutput(np.zeros(self.nv), nan, reports, terms, ineqs, mode)
         finite = K.level_rows_finite(self._B, self._r, self._level_starts, self._level_stops).tolist()
         for k, rows in enumerate(own):
@@ -323,13 +323,19 @@ class TaskStack:
             [np.full(sl.stop - sl.start, math.sqrt(w)) for sl, w in zip(self._slices, self.level_weights)]) \
             if m_total else np.zeros(0)
 
+    def _task_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """The buffer of weighted task rows (B, r) that :meth:`_plan` laid out and :meth:`_fill_rows` filled."""
+        if self._B is None:
+            raise RuntimeError("the task rows are read before _plan laid them out (a bug of TaskStack.solve)")
+        return self._B, self._r
+
     def _fill_rows(self, terms_by_level) -> bool:
         """Write the weighted rows √w_i L_i A_i, √w_i L_i b_i in place; False if the layout does not fit."""
         if self._B is None:
             return False
         B, r_all = self._B, self._r
         for lvl, lvl_terms, slices in zip(self.levels, terms_by_level, self._task_slices):
-            for w, term, sl in zip(lvl.weights, lvl_terms, slices):
+            for w, term, sl in zip(level_weights(lvl), lvl_terms, slices):
                 if term.A.shape[0] != sl.stop - sl.start:
                     return False
                 if is_identity_weight(term.sqrt_W):
@@ -390,7 +396,8 @@ class TaskStack:
             G, h = present[0][0], present[0][1]
         else:
             G, h = np.vstack([o[0] for o in present]), np.concatenate([o[1] for o in present])
-        return _Problem(self._B, self._r, G, h, layout.weights, hard, layout.matrix, layout.own_level)
+        B, r = self._task_rows()
+        return _Problem(B, r, G, h, layout.weights, hard, layout.matrix, layout.own_level)
 
     def _strict_layout(self, sizes) -> "_Layout":
         n_levels = len(sizes)
@@ -408,11 +415,10 @@ class TaskStack:
 
     def _soft_problem(self, own, hard, finite) -> _Problem:
         """The soft QP as one level: rows √w_k (task rows of level k); own rows with slack weight w_k."""
-        if self._unit_level_weights and all(finite):
-            B, r = self._B, self._r  # √w_k = 1: the rows as they are (the kernel does not write into them)
-        else:
-            B = self._B * self._sqrt_level_weight[:, None]
-            r = self._r * self._sqrt_level_weight
+        B, r = self._task_rows()  # if every √w_k = 1: the rows as they are (the kernel does not write into them)
+        if not (self._unit_level_weights and all(finite)):
+            B = B * self._sqrt_level_weight[:, None]
+            r = r * self._sqrt_level_weight
             for sl, ok in zip(self._slices, finite):
                 if not ok:  # a non-finite level is left out; the others are solved
                     B[sl] = 0.0
@@ -472,7 +478,8 @@ class TaskStack:
         if self._backend_key != key:
             backends = [self._backend(k if mode == "strict" else "soft") for k in range(n_levels)]
             self._compiled = all(isinstance(b, DualActiveSetBackend) for b in backends)
-            self._max_iter = backends[0].max_iter if self._compiled else 0
+            first = backends[0]
+            self._max_iter = first.max_iter if self._compiled and isinstance(first, DualActiveSetBackend) else 0
             self._level_backend_list, self._backend_key = backends, key
         return self._level_backend_list
 
@@ -530,7 +537,7 @@ class TaskStack:
             sq_k = sq[k]
             if codes[j] == K.SKIPPED or not step.finite[k]:
                 lvl_status, method, sq_k = SolveStatus.NON_FINITE_INPUT, "none", math.nan
-            reports.append(LevelReport(lvl.name, lvl_status, math.sqrt(sq_k), level_slack[k], 0.5 * sq_k,
+            reports.append(LevelReport(level_name(lvl), lvl_status, math.sqrt(sq_k), level_slack[k], 0.5 * sq_k,
                                        free[j] if strict else self.nv, method, 0 if res is None else res.fallbacks))
             if lvl_status is not optimal:
                 if status is optimal:
@@ -541,4 +548,6 @@ class TaskStack:
             self.statistics.fallbacks += sum(res.fallbacks for res in external if res is not None)
         if status is optimal and not out.rounding:
             status = SolveStatus.UNCERTIFIED  # the projection removed more than rounding
+        if out.x is None:
+            raise RuntimeError("the level loop returned without a solution (a bug of TaskStack._run)")
         return StackOutput(out.x, status, reports, step.terms, step.ineqs, step.mode, out.violation)

@@ -150,8 +150,12 @@ class PositionDirectionTask(TaskPoints):
         self.set_reference(d, dd, ddd)
 
 
-class _FrameTargetMixin:
-    """Target given as a frame D (pose, orientation): references from :func:`rigid_point_references`."""
+class _FrameTargetMixin(TaskPoints):
+    """Target given as a frame D (pose, orientation): references from :func:`rigid_point_references`.
+
+    A :class:`TaskPoints` itself (its points and references are what :meth:`set_target` writes); the tasks
+    below list it before TaskPoints, so their method order is the one of a plain mixin.
+    """
 
     target_offsets: np.ndarray
     #: Whether a bare 3×3 rotation is a complete target (orientation-only tasks).
