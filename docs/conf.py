@@ -64,7 +64,7 @@ API: dict[str, tuple[str, str, list[str]]] = {
                   "taskstack.reproductions.priorities"]),
     "exceptions": ("Exceptions", "", ["taskstack.exceptions"]),
     "envs": ("Environments", "The Gymnasium ids, their spaces and keyword arguments.",
-             ["taskstack.envs", "taskstack.envs.core", "taskstack.envs.reach", "taskstack.envs.scenes", "taskstack.envs.tracking", "taskstack.envs.world"]),
+             ["taskstack.envs", "taskstack.envs.core", "taskstack.envs.reach", "taskstack.envs.scenes", "taskstack.envs.stacks", "taskstack.envs.stress", "taskstack.envs.tracking", "taskstack.envs.world"]),
     "policies": ("Policies", "", ["taskstack.policies", "taskstack.policies.scripted", "taskstack.policies.residual", "taskstack.policies.sb3",
                                   "taskstack.policies.evaluation", "taskstack.policies.sweep", "taskstack.policies.aggregate"]),
 }

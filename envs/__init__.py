@@ -1,4 +1,4 @@
-"""Gymnasium environments stepped in PyBullet on top of taskstack (the environment issue).
+"""Gymnasium environments stepped in PyBullet on top of taskstack.
 
 * :mod:`taskstack.envs.world` — the thin PyBullet wrapper (robot from the same URDF as
   taskstack's model, torque or position control, obstacle markers, headless rendering);

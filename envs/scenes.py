@@ -1,4 +1,4 @@
-"""Scenarios and scene sampling of the TaskStack environments (environment issue, items 3–4).
+"""Scenarios and scene sampling of the TaskStack environments.
 
 Pure numpy: no PyBullet, no Pinocchio. A :class:`Scenario` declares an environment's task
 terms, its phases (priority orderings of the terms) and the layout of its references action

@@ -99,10 +99,9 @@ import math
 import os
 import time
 import warnings
-from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
-from typing import Callable, Iterable, Mapping, NamedTuple, Sequence
+from dataclasses import dataclass
+from typing import Callable, Mapping, NamedTuple, Sequence
 
 import numpy as np
 import pinocchio as pin
@@ -513,7 +512,7 @@ def _draw_kinematic(seed: int, index: int, robots: Sequence[str]) -> _Episode:
     tasks, task_kinds, target_kinds, task_weights = [], [], [], []
     n_levels = int(rng.integers(1, 5))
     grouping = []
-    for level in range(n_levels):
+    for _level in range(n_levels):
         group = []
         for _ in range(int(rng.integers(1, 3))):
             kind = kinds[int(rng.integers(len(kinds)))]

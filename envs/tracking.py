@@ -1,4 +1,4 @@
-"""Low-level loop: the QP's q̈ executed in PyBullet by computed torque (environment issue, item 2).
+"""Low-level loop: the QP's q̈ executed in PyBullet by computed torque.
 
 Each control step reads the *measured* PyBullet state (q, v), asks the
 taskstack controller for q̈, and holds q̈ over the control step's ``n``

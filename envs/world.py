@@ -1,4 +1,4 @@
-"""A thin PyBullet world around one fixed-base arm of taskstack (environment issue, item 1).
+"""A thin PyBullet world around one fixed-base arm of taskstack.
 
 One physics client per world: ``DIRECT`` unless ``render_mode="human"``
 (never a GUI in tests or CI). The robot is the example-robot-data URDF that
@@ -41,7 +41,16 @@ RENDER_MODES = (None, "rgb_array", "human")
 
 
 def _pybullet():
-    import pybullet  # imported lazily: `from taskstack import envs` must stay cheap
+    """The ``pybullet`` module, imported lazily (``from taskstack import envs`` must stay cheap); its first
+    import prints a build-time banner from C to stderr, which goes to /dev/null instead."""
+    import sys
+
+    if "pybullet" not in sys.modules:
+        from taskstack._quiet import quiet_native_output
+
+        with quiet_native_output(2):
+            import pybullet  # noqa: F401
+    import pybullet
 
     return pybullet
 
@@ -57,9 +66,6 @@ class PyBulletWorld:
         floor: Add a static ground plane at z = 0 (collision-free for the robot; see :meth:`floor_distance`).
 
     Attributes:
-        client: The physics client id (reading it after :meth:`close` raises ``RuntimeError``: every
-            method that talks to PyBullet reads it, so a closed world says so instead of PyBullet's
-            "Not connected to physics server").
         body: PyBullet body id of the robot.
         joint_indices: PyBullet joint index of each controlled joint, in taskstack's v order.
         moving_links: PyBullet link indices that move with some joint (the links not welded to the base).
@@ -277,7 +283,8 @@ class PyBulletWorld:
     # ------------------------------------------------------------------ close
     @property
     def client(self) -> int:
-        """The physics client id.
+        """The physics client id. Every method that talks to PyBullet reads it, so a closed world says so
+        instead of PyBullet's "Not connected to physics server".
 
         Raises:
             RuntimeError: the world was closed.

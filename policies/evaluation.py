@@ -188,8 +188,9 @@ def record_episode(policy, env: gym.Env, seed: int, deterministic: bool = True) 
     if env.render_mode != "rgb_array":
         raise ValueError(f"record_episode needs an env made with render_mode='rgb_array', not {env.render_mode!r}")
     frames, info = [], {}
-    for _, info in run_episode(policy, env, seed, deterministic, on_reset=lambda: frames.append(env.render())):
+    for _, step_info in run_episode(policy, env, seed, deterministic, on_reset=lambda: frames.append(env.render())):
         frames.append(env.render())
+        info = step_info
     return frames, info
 
 

@@ -14,20 +14,20 @@ with the obstacle static or moving across the path. Two simulations:
 
 ``--sim kinematic`` (default): the controller on the kinematic double
 integrator (``taskstack.simulate``, control period ``--dt``, default 10 ms).
-The obstacle is a sphere; every variant has hard joint bounds (DESIGN.md 2.5)
-and self-collision pairs in the avoidance term (DESIGN.md 2.6), and a posture
+The obstacle is a sphere; every variant has hard joint bounds (docs/design.md#design-joint-bounds)
+and self-collision pairs in the avoidance term (docs/design.md#design-collision), and a posture
 level of its own. A scripted router (``taskstack.policies.scripted.ViaPointRouter``)
 sends the reach task a via point beside the sphere while the straight way is
 blocked. Measured without it (static variants): the avoidance rows alone also
 slide the hand around this sphere, but graze d_s (4.9 cm at closest, against
 6.8 cm with the router) — obstacles placed to trap reactive avoidance are the
-environment issue's scenes, which the PyBullet path runs.
+panel scenes of the environments, which the PyBullet path runs.
 
 ``--sim pybullet``: the Gymnasium environments, stepped in PyBullet —
 ``TaskStack/ReachGazeAvoid-v0`` (static panel) for the ``static_*`` variants,
 ``TaskStack/ReachGazeAvoidMoving-v0`` (the panel sliding along its width) for
 the ``moving_*`` ones, made with ``mode="strict"``/``"soft"``. The high-level
-decisions come from the scripted policy of the collision issue
+decisions come from the scripted policy
 (``taskstack.policies.scripted.ScriptedPolicy``): the reach reference climbs over the
 panel's top edge, goes across above the goal, then the goal itself; the phase
 is avoidance > reach > gaze, switched to avoidance > gaze > reach within 3 cm
@@ -70,9 +70,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from tqdm.auto import tqdm
 
 import taskstack as ts
 from taskstack.policies.scripted import SphereRegion, ViaPointRouter
+from taskstack.precompile import precompile
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import write_gif  # noqa: E402
@@ -190,9 +192,9 @@ def run_variant(name: str, duration: float, dt: float, progress: bool = False) -
 
 
 def run_env_variant(name: str, duration: float, seed: int = 0, gif: Path | None = None,
-                    robot: str = "panda") -> VariantResult:
+                    robot: str = "panda", progress: bool = False) -> VariantResult:
     """Run one variant as an episode of the Gymnasium env in PyBullet (``robot``: ``"panda"`` or
-    ``"ur5"``), driven by the scripted policy.
+    ``"ur5"``), driven by the scripted policy; ``progress``: a tqdm bar over the env steps (stderr).
 
     Logged per env step (t = step index × ``env.unwrapped.dt``, from the reset observation at t = 0):
     the env's ``min_distance_m``, ``reach_error_m``, ``gaze_error_deg``, ``tracking_error_rad`` and the
@@ -222,15 +224,18 @@ def run_env_variant(name: str, duration: float, seed: int = 0, gif: Path | None 
         infos, modes, frames = [info], [], []
         if gif is not None:
             frames.append(env.render())
+        bar = tqdm(total=steps, desc=f"{name} (env steps)", unit="step", disable=not progress, leave=False)
         while True:
             action = policy(obs)
             modes.append(policy.mode)
             obs, _, terminated, truncated, info = env.step(action)
+            bar.update()
             infos.append(info)
             if gif is not None:
                 frames.append(env.render())
             if terminated or truncated:
                 break
+        bar.close()
     finally:
         env.close()
     modes.append(modes[-1])  # the final observation takes no decision
@@ -314,7 +319,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--seed", type=int, default=0, help="with --sim pybullet: the scene seed passed to reset")
     parser.add_argument("--variant", action="append", choices=VARIANTS, help="run only this variant (repeatable)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
-    parser.add_argument("--progress", action="store_true", help="--sim kinematic: show a progress bar per variant")
+    parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True,
+                        help="progress lines and bars on stderr: the kernel compilation, the variants, each episode")
     parser.add_argument("--gif", action="store_true", help="with --sim pybullet: also write DIR/<variant>.gif")
     parser.add_argument("--robot", choices=["panda", "ur5"], default="panda",
                         help="with --sim pybullet: the env's robot (the kinematic demo is the Panda's)")
@@ -323,11 +329,16 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error("--robot ur5 needs --sim pybullet (the kinematic demo's scene is built for the Panda)")
     args.out.mkdir(parents=True, exist_ok=True)
     tic = time.perf_counter()
+    variants = args.variant or VARIANTS
+    if args.progress:
+        print(f"demo: {len(variants)} variant(s), --sim {args.sim}, writing {args.out}", file=sys.stderr, flush=True)
+    precompile(progress=args.progress)  # once per machine and version; a no-op afterwards
     summary, results = {}, {}
-    for name in args.variant or VARIANTS:
+    for name in tqdm(variants, desc="variants", unit="variant", disable=not args.progress):
         gif = args.out / f"{name}.gif" if (args.gif and args.sim == "pybullet") else None
         if args.sim == "pybullet":
-            res = run_env_variant(name, args.duration, seed=args.seed, gif=gif, robot=args.robot)
+            res = run_env_variant(name, args.duration, seed=args.seed, gif=gif, robot=args.robot,
+                                  progress=args.progress)
         else:
             res = run_variant(name, args.duration, args.dt, args.progress)
         results[name] = res

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
+import os
 
-import taskstack as ts
-from taskstack.precompile import precompile
+# Headless figures whatever the caller's environment (the suite runs the same with or without a display).
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import taskstack as ts  # noqa: E402
+from taskstack.precompile import precompile  # noqa: E402
 
 
 @pytest.fixture(scope="session", autouse=True)

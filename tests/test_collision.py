@@ -445,7 +445,7 @@ def test_second_order_drift_equals_finite_differences(panda):
     h = 1e-4
     worst_first = 0.0
     checked = 0
-    for trial in range(10):
+    for _trial in range(10):
         q, v = panda.random_configuration(rng, 0.1), rng.normal(size=panda.nv) * 0.7
         obstacles = scene_near_hand(panda, rng, q, with_box=False)
         lin, ang = rng.normal(size=3) * 0.3, rng.normal(size=3)

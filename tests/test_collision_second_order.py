@@ -27,7 +27,6 @@ from scipy.optimize import lsq_linear
 
 import taskstack as ts
 from taskstack.collision import CollisionDistance, Obstacle, Shape, robot_collision_model
-from taskstack.collision.geometry import fcl_distance
 
 Q0 = np.array([0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8])
 H = 1e-4  # s, finite-difference step
@@ -163,7 +162,7 @@ def poses_along(term, robot, obstacle, q, v, qdd, motion, t):
     sa = cm.shapes(LINK_A)[0]
     pa = link_pose(robot.model, data, robot, LINK_A, sa)
     out = {}
-    for p, (a, b) in enumerate(term.pair_names):
+    for p, (_a, b) in enumerate(term.pair_names):
         if b == obstacle.name:
             sb, pb = obstacle.shape, obstacle_pose_at(obstacle.pose, *motion, t) * obstacle.shape.placement
         else:

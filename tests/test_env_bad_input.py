@@ -50,7 +50,7 @@ def test_a_closed_world_says_so():
 @pytest.mark.parametrize("size, error", [((0, 0), ValueError), ((320, -1), ValueError), ((320.5, 240), TypeError),
                                          ((True, 240), TypeError), ("320x240", TypeError), ((320,), TypeError)])
 def test_render_size_is_checked_at_make(size, error):
-    with pytest.raises(error, match=re.escape(f"render_size must be")):
+    with pytest.raises(error, match=re.escape("render_size must be")):
         gym.make(ID, render_mode="rgb_array", render_size=size)
 
 

@@ -1,4 +1,4 @@
-"""Gaze task (DESIGN.md 2.4): the optical axis points at the target; position and roll about the axis stay free."""
+"""Gaze task (docs/design.md#design-gaze): the optical axis points at the target; position and roll about the axis stay free."""
 
 from __future__ import annotations
 

@@ -292,7 +292,7 @@ def test_a_level_the_compiled_solver_cannot_settle_reports_its_fallback():
     (daqp): the report names it and counts the fallback, and the answer still equals the reference."""
     rng = np.random.default_rng(5)
     used = 0
-    for case in range(20):
+    for _case in range(20):
         nv = int(rng.integers(3, 8))
         base = synthetic_stack(rng, nv)
         stack = ts.TaskStack(FakeRobot(nv), base.levels, hard=base.hard, max_iter=0)

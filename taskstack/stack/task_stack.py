@@ -60,7 +60,6 @@ from ..inequalities import InequalityTerm
 from ..kinematics import Kinematics
 from ..solvers.backends import (DEFAULT_SOLVER, INF, DualActiveSetBackend, QPBackend, QPResult, SolveStatus,
                                 check_solver, make_backend)
-from ..solvers.certificate import TOLERANCE
 from ..tasks.base import LeastSquaresTerm, Task, is_identity_weight
 from . import _kernels as K
 from .levels import Level, LevelReport, StackOutput, as_level, level_name, level_weights
