@@ -84,7 +84,9 @@ and truncate at the registered ``max_episode_steps`` (50 steps = 5 s).
   ``min_distance_m`` (smallest robot–obstacle distance, m; 1000 without obstacles);
 * ``collision`` (bool: robot–obstacle distance ≤ 0 or a floor contact, at a control step of the
   episode so far), ``floor_collision`` (bool: the floor part of it);
-* ``qp_status`` (per level, the worst status of the step's control steps), ``phase``;
+* ``qp_status`` (per level, the worst status of the step's control steps), ``qp_slack`` (per level, the
+  largest slack of its inequality rows over the step's control steps, in the rows' units: 0 when every row
+  held; an avoidance level above 0 could not keep ``d_s``, whatever its status), ``phase``;
 * ``tracking_error_rad``: ‖q_ref ⊖ q‖∞ (rad), how far the last control period ended from where
   its q̈ should have taken the arm (:mod:`taskstack.envs.tracking`);
 * ``joint_speed_ratio_max`` (unitless): the largest ``|v_i| / v_max,i`` over the joints and over
@@ -340,6 +342,7 @@ class TaskStackEnv(gym.Env):
         self.scene: SceneSample = SceneSample(self.start.copy(), self.start.copy())
         self._time = 0.0
         self._last_status: dict[str, str] = {}
+        self._last_slack: dict[str, float] = {}
         self._collision = False
         self._floor_collision = False
         self._excess = LimitExcess(0.0, 0.0)
@@ -471,7 +474,7 @@ class TaskStackEnv(gym.Env):
         info = {"reach_error_m": reach_err, "hand_speed_m_s": speed, "gaze_error_deg": gaze_deg,
                 "min_distance_m": min(min_d, 1e3), "collision": bool(self._collision),
                 "floor_collision": bool(self._floor_collision),
-                "qp_status": dict(self._last_status), "phase": self.phase,
+                "qp_status": dict(self._last_status), "qp_slack": dict(self._last_slack), "phase": self.phase,
                 "tracking_error_rad": self.execution.tracking_error(q), "is_success": bool(success),
                 "joint_speed_ratio_max": self._excess.speed_ratio,
                 "joint_position_excess_rad": self._excess.position_excess_rad}
@@ -525,6 +528,7 @@ class TaskStackEnv(gym.Env):
         self._collision = False
         self._floor_collision = False
         self._last_status = {}
+        self._last_slack = {}
         self._move_obstacles(0.0)
         if self.panel is not None:
             # Half extents along the world axes (the panels are axis-aligned: |R| h is exact).
@@ -596,15 +600,17 @@ class TaskStackEnv(gym.Env):
             raise gym.error.ResetNeeded("call reset() before step(): the episode has not started")
         self._apply_action(check_action(action, self.action_space))
         worst: dict[str, str] = {}
+        slack: dict[str, float] = {}
         excess = LimitExcess(0.0, 0.0)
         for _ in range(self.control_steps):
             self._move_obstacles(self._time)
             q, v = self.world.measured_state()
             out = self.execution.control_step(q, v)
             excess = excess.worst(self.execution.last_excess)
-            for level, status in self._level_statuses(out):
+            for level, status, level_slack in self._level_statuses(out):
                 if worst.get(level, "optimal") == "optimal":
                     worst[level] = status
+                slack[level] = max(slack.get(level, 0.0), level_slack)
             self._time += self.control_dt
             self._floor_collision = self._floor_collision or self.world.floor_distance(FLOOR_SEARCH) <= 0.0
             if self.avoid is not None and not self._collision:
@@ -618,6 +624,7 @@ class TaskStackEnv(gym.Env):
         if self.panel is not None:
             self.world.sync_obstacles([self.panel])
         self._last_status = worst
+        self._last_slack = slack
         self._excess = excess
         obs, info = self._observe()
         reward = self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
@@ -628,8 +635,8 @@ class TaskStackEnv(gym.Env):
     def _level_statuses(out):
         stack = getattr(out, "stack", None)
         if stack is None:
-            return [("joint", str(out.status))]
-        return [(lvl.name, str(lvl.status)) for lvl in stack.levels]
+            return [("joint", str(out.status), 0.0)]
+        return [(lvl.name, str(lvl.status), float(lvl.slack)) for lvl in stack.levels]
 
     def render(self):
         """An RGB frame (``rgb_array``, headless TinyRenderer); ``human`` mode draws itself.

@@ -303,7 +303,7 @@ def plot_variant(name: str, res: VariantResult, path: Path) -> None:
                  f"gaze {s['final_gaze_error_deg']:.2f}°, {'success' if s['success'] else 'FAILED'}", fontsize=10)
     for ax in axes:
         ax.grid(alpha=0.3)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.1, right=0.97, top=0.94, bottom=0.07, hspace=0.12)  # tight_layout: 0.6 s a figure
     fig.savefig(path, dpi=110)
     plt.close(fig)
 

@@ -80,6 +80,7 @@ from .tasks import (
     PositionDirectionTask,
     PositionTask,
     PostureTask,
+    CoMTask,
     SE3Task,
     Task,
     TaskPoints,
@@ -95,7 +96,7 @@ __all__ = [
     # task terms (equality) and what they return
     "Task", "LeastSquaresTerm", "identity_weight", "TaskPoints", "PositionTask", "LineTask", "PlaneTask",
     "PositionDirectionTask", "PoseTask", "OrientationTask", "DirectionTask", "PoseSplitTask", "SE3Task",
-    "PostureTask", "GazeTask", "CameraMount", "DEFAULT_CAMERAS", "default_camera", "spatial_twist",
+    "PostureTask", "CoMTask", "GazeTask", "CameraMount", "DEFAULT_CAMERAS", "default_camera", "spatial_twist",
     "spatial_acceleration",
     # inequality terms and rows
     "InequalityTerm", "LinearInequality", "JointBounds", "TorqueLimits", "PointHalfSpace", "CollisionDistance",

@@ -16,6 +16,7 @@ calls return at once.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import concurrent.futures as futures
 import hashlib
 import multiprocessing
@@ -141,13 +142,39 @@ def precompile(jobs: int | None = None, *, progress: bool = True, force: bool = 
     Returns:
         Wall time spent (s); 0 if the kernels were already compiled.
     """
-    import sys
 
     from . import __version__
 
     marker = _marker(__version__)
     if marker.exists() and not force:
         return 0.0
+    with _exclusive(marker.parent / "precompile.lock"):  # another process compiling: wait for it, then reuse
+        if marker.exists() and not force:
+            return 0.0
+        return _compile(marker, jobs, progress)
+
+
+@contextlib.contextmanager
+def _exclusive(path):
+    """Hold an exclusive lock on the file ``path`` (POSIX ``flock``; no lock where ``fcntl`` is missing)."""
+    try:
+        import fcntl
+    except ImportError:  # Windows: concurrent first runs compile twice, which is only slower
+        yield
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def _compile(marker, jobs: int | None, progress: bool) -> float:
+    """Compile every group and touch ``marker``; returns the wall time (s)."""
+    import sys
+
     jobs = min(len(GROUPS), os.cpu_count() or 1) if jobs is None else max(1, int(jobs))
     start = time.perf_counter()
     say = (lambda text: print(text, file=sys.stderr, flush=True)) if progress else (lambda text: None)

@@ -130,20 +130,23 @@ def test_avoid_goals_are_reachable_and_the_panel_stands_between(robot):
 
 
 @pytest.mark.parametrize("env_id", IDS)
-def test_a_thousand_random_steps_stay_finite_inside_the_spaces(env_id):
-    """1000 random actions (reset on termination/truncation): no error, no NaN, observations inside their space,
-    and the top priority level (avoidance or reach) solved at every step."""
+def test_random_steps_stay_finite_inside_the_spaces(env_id):
+    """300 random actions (reset on termination/truncation, so several episodes and a phase switch at most
+    steps): no error, no NaN, observations inside their space, and the top priority level (avoidance or reach)
+    solved at every step. Longer random and adversarial runs of every id: the stress run (scripts/stress.py)."""
     env = _make(env_id)
     try:
         env.reset(seed=3)
         env.action_space.seed(3)
         space = env.observation_space
-        for _ in range(1000):
+        for _ in range(300):
             obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
             assert space.contains(obs)
             assert np.isfinite(reward) and np.isfinite(info["tracking_error_rad"])
             top = env.unwrapped.stacks[info["phase"]].levels[0].name
             assert info["qp_status"][top] == "optimal", info["qp_status"]
+            assert info["qp_slack"].keys() == info["qp_status"].keys()
+            assert all(np.isfinite(s) and s >= 0.0 for s in info["qp_slack"].values()), info["qp_slack"]
             if terminated or truncated:
                 env.reset()
     finally:
@@ -529,8 +532,9 @@ def test_record_video_wrapper_writes_a_video(tmp_path):
 
 
 def test_make_close_cycles_leave_no_pybullet_connection_open():
+    """50 make/close cycles leave no client connected (the stress run does 200 per id)."""
     clients = []
-    for _ in range(200):
+    for _ in range(50):
         env = _make("TaskStack/Reach-v0")
         clients.append(env.unwrapped.world.client)
         env.close()
@@ -592,3 +596,29 @@ def test_assets_load_from_an_installed_non_editable_package(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=tmp_path,
                          env=env)
     assert out.returncode == 0 and "ok" in out.stdout, out.stderr
+
+
+def test_a_safety_distance_the_arm_cannot_keep_shows_in_the_avoidance_slack():
+    """Random references fling the hand at up to 2 m/s; where it enters the panel's influence zone too fast to
+    brake within the joint bounds, the avoidance level's rows cannot hold. Whenever the measured distance ends
+    an env step below d_s − 5 mm with avoidance on top, that step or the one before reports the avoidance
+    level's slack (> 0): the arm never crosses d_s while the info says every row held. Seven episodes of the
+    random policy (seeds 1000–1006, one of which ends in the panel)."""
+    from taskstack.envs.core import SAFETY_DISTANCE
+    from taskstack.policies.evaluation import RandomPolicy, run_episode
+
+    env = gym.make("TaskStack/ReachGazeAvoid-v0")
+    below = 0
+    try:
+        policy = RandomPolicy(env, seed=0)
+        for seed in range(1000, 1007):
+            previous = 0.0
+            for _, info in run_episode(policy, env, seed):
+                slack = info["qp_slack"].get("avoid", 0.0)
+                if info["phase"].startswith("avoid") and info["min_distance_m"] < SAFETY_DISTANCE - 0.005:
+                    below += 1
+                    assert max(slack, previous) > 0.0, info
+                previous = slack
+    finally:
+        env.close()
+    assert below > 0  # the case is met: the property is not vacuous on these seeds

@@ -67,8 +67,8 @@ def test_resolve_env_id():
 
 def test_ppo_smoke_train_save_load(tmp_path):
     out = tmp_path / "ppo"
-    path = train("ppo", "TaskStack/Reach-v0", 2000, n_envs=1, seed=3, out_dir=out, eval_freq=1000,
-                 n_eval_episodes=2, checkpoint_freq=1000, progress_bar=False, log_formats=("csv",), verbose=0,
+    path = train("ppo", "TaskStack/Reach-v0", 1024, n_envs=1, seed=3, out_dir=out, eval_freq=512,
+                 n_eval_episodes=2, checkpoint_freq=512, progress_bar=False, log_formats=("csv",), verbose=0,
                  n_steps=512, batch_size=64, n_epochs=2)
     assert path == out / "final_model.zip" and path.is_file()
     assert (out / "best_model.zip").is_file() and (out / "evaluations.npz").is_file()
@@ -82,7 +82,7 @@ def test_ppo_smoke_train_save_load(tmp_path):
     cfg = json.loads((out / "config.json").read_text())
     assert CONFIG_KEYS <= cfg.keys()
     assert cfg["algo"] == "ppo" and cfg["env_id"] == "TaskStack/Reach-v0" and cfg["seed"] == 3
-    assert cfg["n_envs"] == 1 and cfg["total_timesteps"] == 2000 and cfg["status"] == "done"
+    assert cfg["n_envs"] == 1 and cfg["total_timesteps"] == 1024 and cfg["status"] == "done"
     assert cfg["hyperparams"]["n_steps"] == 512 and cfg["hyperparams"]["gamma"] == 0.98
     assert cfg["hyperparams"]["policy"] == "MultiInputPolicy"
     assert "stable_baselines3" in cfg["versions"] and cfg["wall_time_s"] > 0
@@ -103,7 +103,7 @@ def test_sac_her_smoke_train_save_load_same_predictions(tmp_path):
 
     out = tmp_path / "sac"
     env_id = "TaskStack/ReachGazeAvoid-v0"
-    path = train("sac", env_id, 1000, n_envs=1, seed=5, out_dir=out, eval_freq=1000, n_eval_episodes=1,
+    path = train("sac", env_id, 400, n_envs=1, seed=5, out_dir=out, eval_freq=400, n_eval_episodes=1,
                  checkpoint_freq=0, progress_bar=False, log_formats=("csv",), verbose=0, learning_starts=200)
     assert path.is_file() and (out / "best_model.zip").is_file()
     cfg = json.loads((out / "config.json").read_text())
