@@ -82,3 +82,30 @@ def setup_line(setup: dict) -> str:
     versions = ", ".join(f"{k} {v}" for k, v in setup["versions"].items() if v is not None)
     return (f"CPU: {setup['cpu_model']} ({setup['cpu_count']} cores, load average {setup['load_average']}), "
             f"{setup['platform']}, python {setup['python']}; {versions}")
+
+
+def emit_document(doc: dict, out, as_json: bool, print_table) -> None:
+    """Write the JSON document ``doc`` to ``out`` (a path, or None) and print it (``as_json``) or its table
+    (``print_table(doc)``): the output step every benchmark shares."""
+    import json
+
+    text = json.dumps(doc, indent=2)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text + "\n", encoding="utf-8")
+    if as_json:
+        print(text)
+    else:
+        print_table(doc)
+
+
+def add_simulation_arguments(parser, what: str) -> None:
+    """``--out``, ``--duration``, ``--dt`` and ``--no-plots``: the options of the scripts that simulate
+    ``what`` on the kinematic double integrator and write a summary with figures."""
+    from pathlib import Path
+
+    parser.add_argument("--out", type=Path, required=True, help="output directory (created if missing)")
+    parser.add_argument("--duration", type=float, default=6.0, help=f"simulated time of {what} in s (default: 6.0)")
+    parser.add_argument("--dt", type=float, default=0.01, help="control period in s (default: 0.01, i.e. 100 Hz)")
+    parser.add_argument("--no-plots", action="store_true", help="skip the figures (summary.json only)")
+

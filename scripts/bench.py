@@ -51,7 +51,6 @@ repeated runs, never single numbers.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from dataclasses import dataclass
@@ -62,7 +61,7 @@ import numpy as np
 import pinocchio as pin
 
 import taskstack as ts
-from _common import json_safe, machine_setup, setup_line
+from _common import emit_document, json_safe, machine_setup, setup_line
 
 #: Control period of the closed loops (s).
 DT = 0.01
@@ -428,14 +427,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         "peers": {name: PEERS[name][0] for name in dict.fromkeys(CASES[n].peer for n in names)} if args.compare else {},
         "cases": cases,
     })
-    text = json.dumps(doc, indent=2)
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n", encoding="utf-8")
-    if args.json:
-        print(text)
-    else:
-        print_table(doc)
+    emit_document(doc, args.out, args.json, print_table)
     return doc
 
 

@@ -46,7 +46,6 @@ repeated runs, never single numbers.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import time
@@ -57,7 +56,7 @@ import gymnasium as gym
 from tqdm import tqdm
 
 from taskstack import envs
-from _common import json_safe, machine_setup, quiet_native_output, setup_line
+from _common import emit_document, json_safe, machine_setup, quiet_native_output, setup_line
 
 #: Benchmark configurations: name → extra keyword arguments of ``gym.make`` (times in s).
 CONFIGS: dict[str, dict] = {
@@ -329,14 +328,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
                    "target": {"id": TARGET_ID, "ratio_at_least": TARGET_RATIO}},
         "results": results,
     })
-    text = json.dumps(doc, indent=2)
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n", encoding="utf-8")
-    if args.json:
-        print(text)
-    else:
-        print_table(doc)
+    emit_document(doc, args.out, args.json, print_table)
     return doc
 
 

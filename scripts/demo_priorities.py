@@ -35,7 +35,7 @@ from taskstack.analysis import error_norms
 from taskstack.reproductions import priorities as prio
 from taskstack.reproductions.priorities import (BLEND, FRAME_A, FRAME_B, FRAME_POSE, KP, POINT_LENGTH, POSE_KP,
                                                 SWITCH_EPSILON, ConflictRun, ConflictSetup, PrioritiesResult, SwitchRun)
-from _common import json_safe
+from _common import add_simulation_arguments, json_safe
 
 
 def format_summary(summary: dict) -> str:
@@ -208,10 +208,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         "mode (thesis Fig. 1.4), and a position-then-pose phase switch (thesis 3.4.1); writes PNG figures and "
         "summary.json.",
     )
-    parser.add_argument("--out", type=Path, required=True, help="output directory (created if missing)")
-    parser.add_argument("--duration", type=float, default=6.0, help="simulated time of each run in s (default: 6.0)")
-    parser.add_argument("--dt", type=float, default=0.01, help="control period in s (default: 0.01, i.e. 100 Hz)")
-    parser.add_argument("--no-plots", action="store_true", help="skip the figures (summary.json only)")
+    add_simulation_arguments(parser, "each run")
     return parser.parse_args(argv)
 
 

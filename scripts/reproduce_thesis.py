@@ -38,7 +38,7 @@ import numpy as np
 from taskstack.analysis import distance_from_chord
 from taskstack.reproductions import reference_reach as reach
 from taskstack.reproductions.reference_reach import KP, POINT_LENGTH, ReferenceReach
-from _common import json_safe
+from _common import add_simulation_arguments, json_safe
 
 
 def format_summary(summary: dict) -> str:
@@ -223,10 +223,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         description="Reproduce the UR5 task-point pose reach of thesis section 4.2.2 "
         "and compare it with the SE(3) task; writes PNG figures and summary.json.",
     )
-    parser.add_argument("--out", type=Path, required=True, help="output directory (created if missing)")
-    parser.add_argument("--duration", type=float, default=6.0, help="simulated time in s (default: 6.0)")
-    parser.add_argument("--dt", type=float, default=0.01, help="control period in s (default: 0.01, i.e. 100 Hz)")
-    parser.add_argument("--no-plots", action="store_true", help="skip the figures (summary.json only)")
+    add_simulation_arguments(parser, "each reach")
     parser.add_argument("--progress", action="store_true", help="show a tqdm progress bar per simulation")
     return parser.parse_args(argv)
 
