@@ -126,17 +126,33 @@ class _Outcome:
     """What the level loop produced: the projected q̈, the violation the projection removed and whether it was
     rounding, the compiled report (3, K) and per-own-row slack, the levels' squared residuals, and per level
     the external back-end's result (None where the compiled step settled it; ``external`` is None when the
-    compiled step settled every level)."""
+    compiled step settled every level).
+
+    A stack keeps one record per shape and reuses it (a step is not re-entrant): :meth:`reset` clears it
+    at the start of every step to what a new record holds, so no step sees another's values, and its
+    arrays leave the step only as copies (``tolist``, the per-level slack). Three allocations and the
+    record's construction cost a few µs a step."""
 
     __slots__ = ("x", "violation", "rounding", "report", "slack", "squared", "external")
+    x: np.ndarray | None
+    violation: float
+    rounding: bool
+    external: list | None
 
     def __init__(self, n_levels: int, n_own: int, n_reported: int):
-        self.x: np.ndarray | None = None
-        self.violation, self.rounding = 0.0, True
         self.report = np.zeros((3, n_levels), dtype=np.int64)
         self.slack = np.zeros(n_own)
-        self.squared = np.empty(n_reported)
-        self.external: list | None = None
+        self.squared = np.empty(n_reported)  # written for every reported level before it is read
+        self.reset()
+
+    def reset(self) -> "_Outcome":
+        """Clear the record for a new step (report and slack zero, no solution, no external result)."""
+        self.x = None
+        self.violation, self.rounding = 0.0, True
+        self.report.fill(0)
+        self.slack.fill(0.0)
+        self.external = None
+        return self
 
 
 class TaskStack:
@@ -200,6 +216,9 @@ class TaskStack:
         self._soft_layouts: dict[int, np.ndarray] = {}
         self._unit_level_weights = all(w == 1.0 for w in self.level_weights)
         self._no_rows = np.zeros((0, self.nv))
+        self._no_own = (self._no_rows, _EMPTY, True)  # a level without inequality terms (never written)
+        self._no_hard = K.HardRows(self._no_rows, _EMPTY, _EMPTY)
+        self._outcomes: dict[tuple[int, int, int], _Outcome] = {}  # reused per shape (_Outcome.reset)
         self._x0 = np.zeros(self.nv)  # the compiled step never writes into its inputs
         self._eye = np.eye(self.nv)
 
@@ -351,6 +370,8 @@ class TaskStack:
 
     def _own_rows(self, lvl: Level, computed, ineqs) -> tuple[np.ndarray, np.ndarray, bool]:
         """A level's inequality rows as one-sided rows ``G x ≤ h`` and whether they are finite."""
+        if not lvl.inequalities:
+            return self._no_own
         Gs, hs, finite = [], [], True
         for term in lvl.inequalities:
             rowset = ineqs[term.name] = computed(term)
@@ -358,8 +379,6 @@ class TaskStack:
             finite &= ok  # checked before the split: a NaN bound would drop its row silently
             Gs.append(G)
             hs.append(h)
-        if not Gs:
-            return np.zeros((0, self.nv)), _EMPTY, finite
         if len(Gs) == 1:
             return Gs[0], hs[0], finite
         return np.vstack(Gs), np.concatenate(hs), finite
@@ -375,7 +394,7 @@ class TaskStack:
                 box = (rowset.lower, rowset.upper, 1) if box is None else \
                     (np.maximum(box[0], rowset.lower), np.minimum(box[1], rowset.upper), box[2] + 1)
         if not rowsets:
-            return K.HardRows(np.zeros((0, self.nv)), _EMPTY, _EMPTY), None
+            return self._no_hard, None
         if len(rowsets) == 1:
             rs = rowsets[0]
             return K.HardRows(np.ascontiguousarray(rs.C, dtype=float), rs.lower, rs.upper), box
@@ -445,7 +464,9 @@ class TaskStack:
         n_levels = layout.shape[0]
         backends = self._level_backends(step.mode, n_levels)
         compiled = self._compiled
-        out = _Outcome(n_levels, problem.G.shape[0], len(self.levels))
+        shape = (n_levels, problem.G.shape[0], len(self.levels))
+        out = self._outcomes.get(shape)
+        out = self._outcomes[shape] = _Outcome(*shape) if out is None else out.reset()
         hard = problem.hard
         box_lo, box_hi, n_box = step.box if step.box is not None else (_EMPTY, _EMPTY, 0)
         x_hat, Z, LG, Lh, widen = self._x0, self._eye, self._no_rows, _EMPTY, False
