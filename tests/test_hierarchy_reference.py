@@ -307,3 +307,61 @@ def test_a_level_the_compiled_solver_cannot_settle_reports_its_fallback():
         used += sum(lvl.method == "daqp" for lvl in out.levels)
     assert stack.statistics.steps == 1
     assert used >= 5, "the cases never needed the fallback"
+
+
+class BoxRows(FixedRows):
+    """Fixed bounds on each q̈_i (``C = I``): a box the stack projects onto at the end, as JointBounds."""
+
+    is_box = True
+
+
+def _lexicographic_with_locks(levels, lower, upper, rank_tol):
+    """A third computation of eq. (1.9) without ε: each level one Clarabel QP in x with the box and, as explicit
+    equality rows, the locks of the levels above (their significant rows on what was left free, the stack's rank
+    rule) at the values they were solved to. Returns the per-level residuals."""
+    import qpsolvers
+
+    nv = lower.shape[0]
+    free, lock_A, lock_b, x = np.eye(nv), np.zeros((0, nv)), np.zeros(0), np.zeros(nv)
+    G, h = np.vstack([np.eye(nv), -np.eye(nv)]), np.concatenate([upper, -lower])
+    for M, r in levels:
+        mu = float(np.linalg.norm(M, axis=1).max())
+        x = qpsolvers.solve_qp(M.T @ M / mu**2, -M.T @ r / mu**2, G, h, lock_A if lock_A.shape[0] else None,
+                               lock_b if lock_b.shape[0] else None, solver="clarabel", tol_gap_abs=1e-12,
+                               tol_gap_rel=1e-12, tol_feas=1e-12, max_iter=1000)
+        assert x is not None
+        U, S, Vt = np.linalg.svd(M @ free)
+        rank = int(np.sum(S > rank_tol * mu))
+        rows = U[:, :rank].T @ M
+        lock_A, lock_b = np.vstack([lock_A, rows]), np.concatenate([lock_b, rows @ x])
+        free = free @ Vt[rank:].T
+    return [float(np.linalg.norm(M @ x - r)) for M, r in levels]
+
+
+@pytest.mark.parametrize("case", ["a", "b"])
+def test_recorded_rounding_level_rows_do_not_pin_a_free_direction(case):
+    """Two recorded UR5 steps of the stress run (seed 0, kinematic episodes 622 and 811: gaze, pose, position and
+    posture levels, acceleration box of 13.6 / 22.7 rad/s²), where the levels above left one free direction,
+    the last wrist joint, with components of ~1e-12 on joints whose box rows were exactly active (the gaze
+    Jacobian's rounding entries of the wrist). Those rows used to pin z at 0: the last level reported
+    ``optimal`` with a residual 2.7e-3 (case a) / 3e-5 (case b) above the optimum. Now every level is certified
+    and equals the reference and a third computation (Clarabel with explicit equality locks), and q̈ is in
+    the box."""
+    from pathlib import Path
+
+    data = np.load(Path(__file__).parent / "data" / "rounding_pinned_levels.npz")
+    levels = [(data[f"{case}_M{k}"], data[f"{case}_r{k}"]) for k in range(int(data[f"{case}_levels"]))]
+    lower, upper = data[f"{case}_lower"], data[f"{case}_upper"]
+    nv = lower.shape[0]
+    stack = ts.TaskStack(FakeRobot(nv), [ts.Level([FixedTask(M, r, name=f"t{k}")]) for k, (M, r) in enumerate(levels)],
+                         hard=[BoxRows(np.eye(nv), lower, upper, name="box")])
+    out = stack.solve(None)
+    ref = reference_solve(stack, None)
+    third = _lexicographic_with_locks(levels, lower, upper, stack.rank_tol)
+    assert out.ok, [(lvl.status.value, lvl.method) for lvl in out.levels]
+    assert np.all(out.qdd >= lower) and np.all(out.qdd <= upper)
+    for k, (lvl, (_, r)) in enumerate(zip(out.levels, levels)):
+        scale = max(1.0, float(np.linalg.norm(r)))
+        assert abs(ref.residuals[k] - third[k]) <= 1e-6 * scale, f"level {k + 1}: the references disagree"
+        assert abs(lvl.residual - ref.residuals[k]) <= 1e-6 * scale, (
+            f"level {k + 1}: residual {lvl.residual:.9g}, reference {ref.residuals[k]:.9g}, third {third[k]:.9g}")

@@ -40,7 +40,15 @@ certificate's tolerance (the levels above are exact only to that) is
 widened to include it; a larger miss is kept, and the QP must restore the
 row. Rows the locks made constant
 (``‖C_i Z‖∞ ≤ 1e-12 ‖C_i‖∞``) are dropped if they hold at ``z = 0`` and make
-the stage infeasible if they do not.
+the stage infeasible if they do not. A row that z moves by less than the
+certificate's tolerance per unit (``‖C_i Z‖∞ ≤ TOLERANCE ‖C_i‖∞``) gets the
+certificate's room on both sides, ``TOLERANCE (|C_i||x̂| + |bound| + ‖C_i‖∞)``:
+its coefficients on z are then of the size of the rounding in Z (a Jacobian
+entry of 1e-12 that is 0 in exact kinematics survives the nullspace
+constructions), and a bound active at x̂ would otherwise pin z at 0 in a
+direction the problem leaves free (the levels below then report the residual
+of a QP that is not eq. 1.9's). The room bounds the row's violation by what
+the certificate accepts anyway; the box rows are projected exactly at the end.
 
 **After the solve.** ``x̂ ← x̂ + Z z``; unless it is the last level,
 ``Z ← Z N`` with N a basis of the nullspace of ``MZ``, rank decided by QR
@@ -225,6 +233,9 @@ def _rows_on_z(C, lower, upper, state, big, n):
             if l_i > 0.0 or u_i < 0.0:
                 feasible = False
             continue
+        if czmax <= TOLERANCE * cmax:  # z moves the row below the certificate's resolution: give it that room
+            l_i -= TOLERANCE * (mag + abs(lower[i]) + cmax)
+            u_i += TOLERANCE * (mag + abs(upper[i]) + cmax)
         keep[i] = True
         lo[i] = l_i
         hi[i] = u_i
