@@ -55,3 +55,16 @@ class FixedRows(ts.InequalityTerm):
 
     def compute(self, kin) -> ts.LinearInequality:
         return self.rows
+
+
+def row_bound(e, rate, kp, kd):
+    """The collision row's bound on d̈ (m/s²) at ``e = d − d_s`` (m) and ``ḋ = rate`` (m/s), written out
+    independently of the kernel, vectorized: the damper ``−k_d ḋ − k_p e``, or the braking deceleration
+    ``ḋ²/(2e)`` when closing faster than the damper's comparison system stops (``−ḋ > s e``, s the fast
+    root's magnitude; any closing speed when underdamped), whichever is larger. The rows' drift is
+    ``row_bound(...) − lower``."""
+    disc = kd ** 2 - 4.0 * kp
+    s = np.where(disc >= 0.0, 0.5 * (kd + np.sqrt(np.maximum(disc, 0.0))), 0.0)
+    fast = (rate < 0.0) & (e > 0.0) & (-rate > s * e)
+    brake = np.where(fast, rate ** 2 / (2.0 * np.where(e > 0.0, e, 1.0)), -np.inf)
+    return np.maximum(-kd * rate - kp * e, brake)

@@ -29,6 +29,7 @@ import time
 import numpy as np
 import pinocchio as pin
 import pytest
+from _support import row_bound
 
 import taskstack as ts
 from taskstack.collision import (
@@ -437,6 +438,42 @@ def test_rows_are_the_task_point_formula(panda):
     assert checked >= 20
 
 
+def test_the_barrier_stops_every_approach_the_damper_overshoots():
+    """The comparison system d̈ = bound(e, ḋ) of one pair, integrated finely (semi-implicit Euler, 2e-5 s)
+    from 2000 random states (e₀ in (1 mm, 10 cm), closing at up to 3 m/s, k_p from 1 to 1e4, k_d critically,
+    over- and underdamped): e never goes below 0 (to 2e-5 m, the integrator's error at 3 m/s), while the
+    damper alone crosses d_s from many of them. The kernel's braking part equals the formula on those
+    states, and the bound is continuous where the braking part takes over."""
+    from taskstack.collision._kernels import braking_deceleration
+
+    rng = np.random.default_rng(7)
+    n = 2000
+    kp = 10 ** rng.uniform(0, 4, n)
+    kd = 2 * np.sqrt(kp) * rng.choice([1.0, 2.0, 0.5], n) * rng.uniform(0.9, 1.1, n) ** (rng.random(n) > 0.3)
+    e0, rate0 = rng.uniform(1e-3, 0.1, n), -rng.uniform(0.0, 3.0, n)
+    kernel = np.array([max(-kd[k] * rate0[k] - kp[k] * e0[k], braking_deceleration(e0[k], rate0[k], kp[k], kd[k]))
+                       for k in range(n)])
+    np.testing.assert_allclose(kernel, row_bound(e0, rate0, kp, kd), rtol=1e-12, atol=1e-12)
+    lowest = {}
+    for braking in (True, False):
+        e, r, low = e0.copy(), rate0.copy(), e0.copy()
+        dt = 2e-5
+        for _ in range(int(0.3 / dt)):
+            a = row_bound(e, r, kp, kd) if braking else -kd * r - kp * e
+            r = r + a * dt
+            e = e + r * dt
+            np.minimum(low, e, out=low)
+        lowest[braking] = low
+    assert lowest[True].min() >= -2e-5, lowest[True].min()
+    assert np.count_nonzero(lowest[False] < -1e-3) > 200
+    # continuity where the braking part takes over (critically damped: at −ḋ = √k_p e)
+    kp1, kd1, e1 = 100.0, 20.0, 0.05
+    at = -np.sqrt(kp1) * e1
+    for r1 in (at * (1 - 1e-9), at * (1 + 1e-9)):
+        bound = max(-kd1 * r1 - kp1 * e1, braking_deceleration(e1, r1, kp1, kd1))
+        assert bound == pytest.approx(-kd1 * at - kp1 * e1, rel=1e-6)
+
+
 def test_second_order_drift_equals_finite_differences(panda):
     """With the normal's rotation and the witness points' sliding (second_order=True, the default), the
     row's d̈ at q̈ = 0 equals the second central difference of d along (q, v), also with a moving,
@@ -464,7 +501,7 @@ def test_second_order_drift_equals_finite_differences(panda):
             kin = kinematics(panda, q, v)
             rows = term.compute(kin)
             ids, d, ddot = term.rates(kin)
-            d2_model = -(rows.lower + term.kd * ddot + term.kp * (d - term.safety_distance))
+            d2_model = -(rows.lower - row_bound(d - term.safety_distance, ddot, term.kp, term.kd))
             d2_fd = (d_at(h) - 2 * d_at(0.0) + d_at(-h)) / h ** 2
             for k, p in enumerate(ids[:term.n_closest]):
                 if d[k] < 5e-3:

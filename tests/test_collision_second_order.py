@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
+from _support import row_bound
 from scipy.optimize import lsq_linear
 
 import taskstack as ts
@@ -147,7 +148,7 @@ def model_rates(term, robot, q, v, qdd):
     kin.update(q, v)
     rows = term.compute(kin)
     ids, d, ddot = term.rates(kin)
-    drift = -(rows.lower + term.kd * ddot + term.kp * (d - term.safety_distance))
+    drift = row_bound(d - term.safety_distance, ddot, term.kp, term.kd) - rows.lower
     reports = term.pair_reports(kin)
     return [(int(p), k < term.n_closest, d[k], ddot[k], rows.C[k].dot(qdd) + drift[k], reports[p])
             for k, p in enumerate(ids)]

@@ -852,6 +852,26 @@ def second_order(delta, n, dd, out, m, om_a, om_b, work):
 
 
 @njit(cache=True, nogil=True)
+def braking_deceleration(e, rate, kp, kd):
+    """The deceleration d̈ (m/s²) that stops a pair at ``e = d − d_s`` (m) closing at ``ḋ = rate`` (m/s) exactly
+    at ``d_s`` — where the damper row cannot; ``−inf`` where it can.
+
+    The damper ``d̈ ≥ −k_d ḋ − k_p e`` keeps ``e ≥ 0`` only from approach speeds its comparison system
+    ``ë + k_d ė + k_p e = 0`` stops in time: ``−ė < s e`` with ``s`` its fast root's magnitude
+    ``(k_d + √(k_d² − 4k_p))/2`` (``√k_p`` when critically damped; an underdamped one, ``k_d < 2√k_p``,
+    stops none). Faster than that, the row also asks for the constant deceleration ``ḋ²/(2e)``: with
+    ``d̈ ≥ ḋ²/(2e)`` while closing, ``ḋ²/e`` never grows, so ``e`` reaches 0 at most with zero speed. Where
+    no q̈ gives that deceleration the level's slack says so.
+    """
+    if rate < 0.0 and e > 0.0:
+        disc = kd * kd - 4.0 * kp
+        s = 0.5 * (kd + math.sqrt(disc)) if disc >= 0.0 else 0.0
+        if -rate > s * e:
+            return rate * rate / (2.0 * e)
+    return -np.inf
+
+
+@njit(cache=True, nogil=True)
 def rows(ids, out, I, K, CU, J, dJ, v, masks, obs, safety, kp, kd, second):
     """Rows, lower bounds and ḋ of the pairs ``ids`` with narrow-phase results ``out`` (M, ``N_OUT``).
 
@@ -917,7 +937,9 @@ def rows(ids, out, I, K, CU, J, dJ, v, masks, obs, safety, kp, kd, second):
             dd = _sub(_add(_cross(om_a, Pa), _row(T, ta, 0)), pdot_b)  # Δ̇
             drift += second_order(d + K[p, K_DRIFT_A] + K[p, K_DRIFT_B], nm, dd, out, m, om_a, om_b, work)
         R[0, m] = d
-        R[1, m] = -kp * (d - safety) - drift - kd * rate
+        lower = -kp * (d - safety) - drift - kd * rate  # the damper
+        brake = braking_deceleration(d - safety, rate, kp, kd) - drift  # closing too fast for it
+        R[1, m] = brake if brake > lower else lower
         R[2, m] = rate
         R[3, m] = np.inf
     return C, R

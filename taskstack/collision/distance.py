@@ -82,7 +82,13 @@ does not overshoot: from ``e(0) = e₀ > 0`` and ``ė(0) = ė₀`` it stays posi
 iff ``ė₀ > −√k_p e₀``. A pair only gets a row while ``d < d_influence``; entering
 the influence zone at ``e₀ = d_influence − d_s`` (0.1 m by default, ``k_p = 100``),
 approach speeds up to ``√k_p e₀ = 1 m/s`` are stopped before ``d_s`` — provided
-the joints can deliver the deceleration (the joint bounds may not allow it).
+the joints can deliver the deceleration (the joint bounds may not allow it). A pair
+closing faster than the damper can stop (``−ḋ > √k_p e``, the fast root of an
+overdamped ``k_d``; any closing speed when underdamped) gets the stronger bound
+``d̈ ≥ ḋ²/(2e)`` instead, the constant deceleration that stops it exactly at ``d_s``
+(:func:`taskstack.collision._kernels.braking_deceleration`): while it holds, ``ḋ²/e``
+never grows, so ``d_s`` is reached at most at zero speed; where no q̈ within the hard
+bounds gives it, the level's slack reports the shortfall.
 
 **Implementation per step** (cost matters: this runs inside every control step).
 Steps 2–4 are one compiled call (:func:`taskstack.collision._kernels.evaluate`,
