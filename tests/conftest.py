@@ -14,6 +14,19 @@ import taskstack as ts  # noqa: E402
 from taskstack.precompile import precompile  # noqa: E402
 
 
+#: Files whose tests are independent of each other (no module-scoped fixture) and long in total: pytest-xdist
+#: spreads their tests over the workers. Every other file stays on one worker (its module fixtures run once).
+SPREAD_FILES = {"test_envs.py", "test_policies_sb3.py", "test_collision.py", "test_joint_bounds.py",
+                "test_shipped_models.py", "test_env_limits.py", "test_collision_second_order.py"}
+
+
+def pytest_collection_modifyitems(config, items):
+    """Group the tests of each file not in :data:`SPREAD_FILES` (``--dist loadgroup``)."""
+    for item in items:
+        if item.path.name not in SPREAD_FILES:
+            item.add_marker(pytest.mark.xdist_group(item.path.stem))
+
+
 @pytest.fixture(scope="session", autouse=True)
 def compiled_kernels() -> None:
     """Compile the kernels once, in parallel, before the first test (a no-op when this machine has them):
