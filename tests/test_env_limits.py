@@ -19,6 +19,7 @@ import pytest
 
 pybullet = pytest.importorskip("pybullet")
 from taskstack import envs  # noqa: E402  (registers the ids)
+from taskstack.envs.scenes import ENV_ROBOTS  # noqa: E402
 
 IDS = list(envs.ENV_IDS)
 SPEED_RATIO_BOUND = 1.1
@@ -129,7 +130,7 @@ def test_position_control_and_the_soft_stack_stay_within_the_limits_too(robot):
             env.close()
 
 
-@pytest.mark.parametrize("robot", ["panda", "ur5"])
+@pytest.mark.parametrize("robot", ENV_ROBOTS)
 def test_the_info_keys_report_a_state_pushed_past_the_limits(robot):
     """The keys are not a formality: a joint put 5 cm past its upper limit, moving at twice its speed limit,
     shows up in the next step's info as what PyBullet reads after its first substep."""
@@ -180,7 +181,7 @@ def test_a_joint_target_driven_into_the_floor_ends_the_episode_as_a_collision():
     assert reader.contacts == 0 and reader.ratio <= SPEED_RATIO_BOUND
 
 
-@pytest.mark.parametrize("robot", ["panda", "ur5"])
+@pytest.mark.parametrize("robot", ENV_ROBOTS)
 def test_floor_distance_counts_only_the_moving_links_and_is_bounded_by_their_boxes(robot, rng):
     """PyBullet's axis-aligned boxes of the moving links bound the floor distance from below (an AABB encloses
     its link, with a collision margin of a few mm); a link entirely below the floor makes it negative; links

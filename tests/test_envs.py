@@ -16,6 +16,7 @@ import pytest
 pybullet = pytest.importorskip("pybullet")
 from taskstack import envs  # noqa: E402  (registers the ids)
 from taskstack.envs.core import COLLISION_PENALTY, GAZE_WEIGHT, SAFETY_DISTANCE  # noqa: E402
+from taskstack.envs.scenes import ENV_ROBOTS  # noqa: E402
 
 IDS = list(envs.ENV_IDS)
 AVOID_IDS = ["TaskStack/ReachGazeAvoid-v0", "TaskStack/ReachGazeAvoidMoving-v0"]
@@ -103,30 +104,75 @@ def test_different_seeds_give_different_scenes(env_id):
     assert not np.allclose(*goals)
 
 
-@pytest.mark.parametrize("robot", ["panda", "ur5"])
+def _reach(model, frame: str, rng, n: int = 2000) -> float:
+    """The farthest the tool frame gets from the second joint's origin (the shoulder, m) over ``n`` random
+    configurations: an estimate of the arm's reach from below, independent of its setup record."""
+    fid, far = model.frame_id(frame), 0.0
+    for _ in range(n):
+        kin = model.update(model.random_configuration(rng))
+        shoulder = model.kinematics.data.oMi[2].translation
+        far = max(far, float(np.linalg.norm(kin.frame(fid).position - shoulder)))
+    return far
+
+
+@pytest.mark.parametrize("robot", ENV_ROBOTS)
 def test_avoid_goals_are_reachable_and_the_panel_stands_between(robot):
-    """Avoid scenes on 200 seeds: goals inside the workspace box and well within the arm's reach (the
-    UR5's on its −y side only), the panel's centre between the start and the goal along ``lateral``."""
+    """Avoid scenes on 200 seeds: goals inside the workspace box and within the arm's reach (at most 95 % of the
+    farthest its tool gets from the shoulder in 2000 random postures), on each side ``avoid_sides`` allows (the UR5's −y side
+    only, the Panda's both), the panel's centre at the setup's fraction of the way along ``lateral``."""
     import taskstack as ts
-    from taskstack.envs.scenes import LATERAL, SCENARIOS, sample_scene
+    from taskstack.envs.scenes import LATERAL, SCENARIOS, avoid_sides, sample_scene
 
     from taskstack.robots import KNOWN_ROBOTS, robot_setup
 
-    setup = robot_setup(robot)
+    setup, frame = robot_setup(robot), KNOWN_ROBOTS[robot].end_frame
     model = ts.load_robot(robot)
-    start = model.update(model.configuration(setup.home)).frame(model.frame_id(KNOWN_ROBOTS[robot].end_frame)).position
-    lateral = np.asarray(LATERAL)
     rng = np.random.default_rng(0)
+    reach = _reach(model, frame, rng)
+    kin = model.update(model.configuration(setup.home))
+    start, shoulder = kin.frame(model.frame_id(frame)).position.copy(), kin.data.oMi[2].translation.copy()
+    lateral = np.asarray(LATERAL)
     sides = set()
     for _ in range(200):
         scene = sample_scene(SCENARIOS["reach_gaze_avoid"], setup, start, rng)
         assert np.all(scene.goal >= setup.workspace.low) and np.all(scene.goal <= setup.workspace.high)
-        assert np.linalg.norm(scene.goal[:2]) < 0.78  # UR5 reach ~0.85 m, Panda ~0.85 m
+        assert np.linalg.norm(scene.goal - shoulder) < 0.95 * reach
         along = (scene.goal - start).dot(lateral)
         sides.add(np.sign(along))
-        panel = (scene.panel_centre - start).dot(lateral) / along
-        assert 0.4 < panel < 0.65
-    assert sides == ({-1.0} if robot == "ur5" else {-1.0, 1.0})
+        panel = (scene.panel_centre - start).dot(lateral) / along  # the panel's spread is across lateral
+        assert panel == pytest.approx(setup.panel_fraction, abs=1e-9)
+    assert sides == set(avoid_sides(setup, start))
+    assert sides == {"panda": {-1.0, 1.0}, "ur5": {-1.0}}.get(robot, sides)
+
+
+@pytest.mark.parametrize("robot", ENV_ROBOTS)
+@pytest.mark.parametrize("env_id", IDS)
+def test_every_id_makes_resets_and_steps_for_every_robot(env_id, robot):
+    """Each robot with a setup record joins each id: the hand starts at the setup's home posture, the
+    observations of a reset and of three steps (references at the goal) lie in the observation space and are
+    finite, the info is finite, the start keeps the panel the start clearance away, nothing collides."""
+    from taskstack.envs.core import START_CLEARANCE
+    from taskstack.robots import robot_setup
+
+    env = _make(env_id, robot=robot)
+    try:
+        u = env.unwrapped
+        assert u.robot.name == robot and env.action_space.shape == (sum(
+            s.stop - s.start for s in u.action_layout.values()),)
+        obs, info = env.reset(seed=5)
+        np.testing.assert_allclose(u.world.measured_state()[0], u.robot.configuration(robot_setup(robot).home),
+                                   atol=1e-9)
+        assert env.observation_space.contains(obs)
+        if u.panel is not None:
+            assert info["min_distance_m"] >= START_CLEARANCE
+        for _ in range(3):
+            obs, reward, terminated, truncated, info = env.step(_goal_action(env, obs["desired_goal"]))
+            assert env.observation_space.contains(obs) and np.isfinite(reward)
+            assert all(np.all(np.isfinite(v)) for v in obs.values())
+            assert np.isfinite(info["reach_error_m"]) and np.isfinite(info["gaze_error_deg"])
+            assert not info["collision"]
+    finally:
+        env.close()
 
 
 @pytest.mark.parametrize("env_id", IDS)
