@@ -46,8 +46,8 @@ def floor_links(robot) -> list[str]:
     from taskstack.collision import robot_collision_model
 
     model = robot.model
-    return [link for link in robot_collision_model(robot).link_names
-            if model.frames[model.getFrameId(link)].parentJoint >= 3]
+    return [link for link in robot_collision_model(robot).link_names  # frame_id: the body frame of a link
+            if model.frames[robot.frame_id(link)].parentJoint >= 3]  # whose name a joint shares (z1)
 
 
 def floor_guard(robot) -> CollisionDistance:

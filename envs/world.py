@@ -105,7 +105,10 @@ class PyBulletWorld:
         if render_mode is None:
             # Nothing is drawn: skip the visual meshes (parsing the .dae files is ~0.4 s of a 0.4 s load).
             flags |= p.URDF_IGNORE_VISUAL_SHAPES
-        self.body = p.loadURDF(str(robot.urdf_path), useFixedBase=True, flags=flags, physicsClientId=cid)
+        from taskstack._quiet import quiet_native_output
+
+        with quiet_native_output(1, 2):  # Bullet's importer warns from C about links without inertia (fixed below)
+            self.body = p.loadURDF(str(robot.urdf_path), useFixedBase=True, flags=flags, physicsClientId=cid)
         by_name = {}
         for j in range(p.getNumJoints(self.body, physicsClientId=cid)):
             info = p.getJointInfo(self.body, j, physicsClientId=cid)
@@ -115,6 +118,7 @@ class PyBulletWorld:
             raise InvalidParameterError(f"PyBullet's model of {robot.urdf_path.name} has no joints {missing}; "
                                         f"it lists {sorted(by_name)}")
         self.joint_indices = [by_name[n] for n in robot.joint_names]
+        self._match_model(robot)
         self.moving_links = self._moving_links()
         self._moving = frozenset(self.moving_links)
         if self.floor is not None:
@@ -208,6 +212,21 @@ class PyBulletWorld:
             raise InvalidParameterError(f"max_distance must be finite and > 0 (m), got {max_distance!r}")
         points = self._p.getClosestPoints(self.body, self.floor, float(max_distance), physicsClientId=self.client)
         return min((pt[8] for pt in points if pt[3] in self._moving), default=float(max_distance))
+
+    def _match_model(self, robot: RobotModel) -> None:
+        """Make PyBullet's multibody the controller's model: no joint damping (pinocchio's dynamics, which the
+        computed torque inverts, has none; the xArm7's URDF damping of 2–10 N·m·s/rad made its light links
+        unstable at a 5 ms step), and links without URDF inertial data nearly massless (1e-6 kg, as in
+        pinocchio, where they have none; PyBullet gives them 1 kg and 1 kg·m²)."""
+        import xml.etree.ElementTree as ET
+
+        p, cid = self._p, self.client
+        bare = {link.get("name") for link in ET.parse(str(robot.urdf_path)).getroot().findall("link")
+                if link.find("inertial") is None}
+        for j in range(p.getNumJoints(self.body, physicsClientId=cid)):
+            p.changeDynamics(self.body, j, jointDamping=0.0, physicsClientId=cid)
+            if p.getJointInfo(self.body, j, physicsClientId=cid)[12].decode() in bare:
+                p.changeDynamics(self.body, j, mass=1e-6, localInertiaDiagonal=[1e-9] * 3, physicsClientId=cid)
 
     # -------------------------------------------------------------- obstacles
     def sync_obstacles(self, obstacles: Sequence) -> None:

@@ -159,9 +159,26 @@ KNOWN_ROBOTS: dict[str, RobotSpec] = {
             workspace=Workspace((0.2, -0.55, 0.1), (0.8, 0.55, 0.85), (0.3, -0.35, 0.2), (0.6, 0.35, 0.6)),
         ),
     ),
-    "xarm7": RobotSpec("xarm_description/urdf/xarm7.urdf", "link_eef", srdf="xarm_description/srdf/xarm7.srdf"),
+    # xArm7: the tool 0.4 m ahead of and above the base, approach axis down, every joint >= 27 % of its range
+    # from its limits; the Panda's boxes and scenes.
+    "xarm7": RobotSpec(
+        "xarm_description/urdf/xarm7.urdf", "link_eef", srdf="xarm_description/srdf/xarm7.srdf",
+        setup=RobotSetup(
+            home=(0.0, -0.25, 0.0, 0.91, 0.0, 1.16, 0.0),
+            camera=CameraSpec("link_eef", (0.06, 0.0, 0.02)),
+            workspace=Workspace((0.2, -0.55, 0.1), (0.8, 0.55, 0.85), (0.3, -0.35, 0.2), (0.6, 0.35, 0.6)),
+        ),
+    ),
+    # Z1: a smaller arm (scenes at 0.6 of the Panda's); it points its tool down only below ~0.29 m (joint 4
+    # is limited to ±87°); its approach axis is gripperStator's x, so the camera is pitched onto it.
     "z1": RobotSpec(
-        "z1_description/urdf/z1.urdf", "gripperStator", locked_joints=("jointGripper",), srdf="z1_description/srdf/z1.srdf"
+        "z1_description/urdf/z1.urdf", "gripperStator", locked_joints=("jointGripper",), srdf="z1_description/srdf/z1.srdf",
+        setup=RobotSetup(
+            home=(0.0, 1.821, -1.238, 0.988, 0.0, 0.0),
+            camera=CameraSpec("gripperStator", (0.0, 0.0, 0.06), (0.0, 1.5707963267948966, 0.0)),
+            workspace=Workspace((0.15, -0.45, 0.06), (0.65, 0.45, 0.6), (0.25, -0.25, 0.1), (0.45, 0.25, 0.35)),
+            scene_scale=0.6,
+        ),
     ),
     "so100": RobotSpec("so_arm_description/urdf/so100.urdf", "gripper", locked_joints=("gripper",)),
     "so101": RobotSpec("so_arm_description/urdf/so101.urdf", "gripper_frame_link", locked_joints=("gripper",)),
