@@ -131,7 +131,9 @@ def _qp(P, q, G, h, A, b, solvers):
 
 _SETTINGS = {"clarabel": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "max_iter": 500},
              "daqp": {"primal_tol": 1e-12, "iter_limit": 10_000},
-             "proxqp": {"eps_abs": 1e-10, "eps_rel": 0.0, "max_iter": 10_000}}
+             # 1 000 outer iterations: with 10 000, a degenerate level of the stress run held proxqp for more than
+             # 18 minutes; an unfinished solve is one answer fewer.
+             "proxqp": {"eps_abs": 1e-10, "eps_rel": 0.0, "max_iter": 1_000}}
 #: The reference's solvers: three methods (dual active set, interior point, proximal augmented Lagrangian).
 REFERENCE_SOLVERS = ("daqp", "clarabel", "proxqp")
 
