@@ -110,10 +110,13 @@ def test_gaze_rejects_bad_input(panda, ur5):
     gaze = ts.GazeTask(panda, [0.5, 0.0, 0.3])
     with pytest.raises(ts.InvalidParameterError, match="gaze target"):
         gaze.set_gaze_target([0.0, np.inf, 0.0])
+    bare = next(name for name in ts.KNOWN_ROBOTS if name not in ts.DEFAULT_CAMERAS)  # a robot without a setup
+    other = ts.load_robot(bare)
     with pytest.raises(ts.UnknownRobotError, match="panda"):
-        ts.GazeTask(ts.load_robot("xarm7"), [0.5, 0.0, 0.3])
-    cam = ts.CameraMount("link_eef", pin.SE3.Identity())
-    assert ts.GazeTask(ts.load_robot("xarm7"), [0.5, 0.0, 0.3], camera=cam).frame == "link_eef"
+        ts.GazeTask(other, [0.5, 0.0, 0.3])
+    frame = ts.KNOWN_ROBOTS[bare].end_frame
+    cam = ts.CameraMount(frame, pin.SE3.Identity())
+    assert ts.GazeTask(other, [0.5, 0.0, 0.3], camera=cam).frame == frame
 
 
 def test_gaze_term_equals_a_direction_task_aimed_along_the_line_of_sight(robot, rng):
