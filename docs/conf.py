@@ -76,7 +76,7 @@ extensions = [
     "sphinx.ext.viewcode",
 ]
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
-exclude_patterns = ["_build"]
+exclude_patterns = ["_build", "sweep", "stress"]  # data folders: the sweep's and the stress run's committed outputs
 myst_heading_anchors = 3  # README links like (#benchmarks) resolve to their headings
 
 
