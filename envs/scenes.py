@@ -203,7 +203,7 @@ class SceneSample:
 
     def panel_state(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Panel centre (m) and velocity (m/s) at time t (s)."""
-        if self.panel_centre is None:
+        if self.panel_centre is None or self.panel_rotation is None:
             raise ValueError("this scene has no panel")
         if not self.moving:
             return self.panel_centre.copy(), np.zeros(3)

@@ -16,7 +16,7 @@ The hard terms (joint bounds, torque limits: above every level) are the caller's
 
 from __future__ import annotations
 
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import pinocchio as pin
@@ -62,7 +62,7 @@ def floor_guard(robot) -> CollisionDistance:
                              influence_distance=FLOOR_INFLUENCE_DISTANCE, name="floor")
 
 
-def phase_levels(phase: str, terms: Mapping[str, object], posture, floor) -> list[ts.Level]:
+def phase_levels(phase: str, terms: Mapping[str, Any], posture, floor) -> list[ts.Level]:
     """The levels of one phase (module docstring), highest priority first.
 
     Args:
@@ -91,7 +91,7 @@ def phase_levels(phase: str, terms: Mapping[str, object], posture, floor) -> lis
     return levels
 
 
-def build_stacks(robot, phases: Sequence[str], terms: Mapping[str, object], posture, floor, hard: Sequence, *,
+def build_stacks(robot, phases: Sequence[str], terms: Mapping[str, Any], posture, floor, hard: Sequence, *,
                  mode: str = "strict", solver: str = ts.DEFAULT_SOLVER,
                  epsilon: float = STACK_EPSILON) -> dict[str, ts.TaskStack]:
     """One :class:`taskstack.TaskStack` per phase (:func:`phase_levels`), level weights ``10⁻ᵏ`` (soft mode).

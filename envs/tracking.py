@@ -323,6 +323,7 @@ def run_in_pybullet(controller, world, q0, *, duration: float, control_dt: float
         log.tracking_error[k] = execution.tracking_error(q)
         out = execution.control_step(q, v)
         log.q[k], log.v[k], log.qdd[k] = q, v, out.qdd
+        assert log.speed_ratio is not None and log.position_excess is not None  # allocated above
         log.speed_ratio[k], log.position_excess[k] = execution.last_excess
         log.status.append(out.status)
     return log

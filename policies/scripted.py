@@ -100,7 +100,9 @@ class ViaPointRouter:
             else:  # the via point rolls with the hand (and a moving obstacle) until the way is clear
                 self._blocker = blocker
                 self.via = self._via_point(hand, goal, obstacles[blocker])
-        return goal if self.mode == "direct" else self.via
+        if self.mode == "direct" or self.via is None:
+            return goal
+        return self.via
 
 
 def segment_hits_box(a, b, centre, half_extents) -> bool:
