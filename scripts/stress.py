@@ -49,7 +49,9 @@ def main(argv=None) -> int:
         from taskstack.envs import stress
         from taskstack.policies.residual import RESIDUAL_IDS
     env_ids = stress.default_env_ids()
-    env_ids.update({env_id: ("references",) for env_id in RESIDUAL_IDS})  # the residual policy takes no joint mode
+    # The residual ids by their module-qualified form, so that worker processes (--jobs) register them on make;
+    # the residual policy takes no joint mode.
+    env_ids.update({f"taskstack.policies.residual:{env_id}": ("references",) for env_id in RESIDUAL_IDS})
     try:
         config = stress.StressConfig(seed=args.seed, episodes=args.episodes, env_episodes=args.env_episodes,
                                      cycles=args.cycles, kinematic_steps=args.kinematic_steps,
