@@ -9,6 +9,13 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+from hypothesis import settings  # noqa: E402
+
+# The property tests draw the same examples on every run: CI must not depend on the draw. New examples come
+# from the stress run, or locally from `--hypothesis-profile=explore`.
+settings.register_profile("default", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile("default")
 
 import taskstack as ts  # noqa: E402
 from taskstack.precompile import precompile  # noqa: E402

@@ -182,6 +182,14 @@ def test_dual_active_set_finds_the_exact_optimum_of_inequality_qps(seed):
     np.testing.assert_allclose(result.x, expected, atol=1e-9)
 
 
+@pytest.mark.xfail(strict=True, reason="known: the certificate's condition estimate (~1e5) is below cond(H) (~1e8) "
+                   "here, so a stationarity residual of 2.8e-9 fails its 2.5e-9 tolerance and the fallback-free "
+                   "solver reports uncertified; found by the random test below on 2026-12-18")
+def test_recorded_borderline_qp_is_certified():
+    """The random QP (seed 20353671, n = 19, m = 21) on which the certificate rejects the dual active set's answer."""
+    test_dual_active_set_agrees_with_quadprog_on_random_qps.hypothesis.inner_test(20353671, 19, 21)
+
+
 @settings(max_examples=60, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.integers(1, 20), st.integers(0, 30))
 def test_dual_active_set_agrees_with_quadprog_on_random_qps(seed, n, m):
