@@ -492,6 +492,22 @@ def _segment_box_pair(p, I, K, CU, Rt, out, r, work):
 
 
 @njit(cache=True, nogil=True)
+def _box_edge_to_box(A, B, side, e, ha, hb, CU, Rt, work):
+    """Edge ``e`` (0–11) of box X = (A, B)[side] against the other box Y: :func:`_segment_box`'s closest points
+    (on the edge, on Y), the edge parameter and Y's local point. Edge ``e`` runs along X's axis ``e // 4``,
+    offset by ∓ the half extents on the next two axes (signs ``(−,−), (−,+), (+,−), (+,+)`` for ``e % 4``)."""
+    X, Y = (A, B) if side == 0 else (B, A)
+    hx, hy = (ha, hb) if side == 0 else (hb, ha)
+    k = e // 4
+    s1 = -1.0 if e % 4 < 2 else 1.0
+    s2 = -1.0 if e % 2 == 0 else 1.0
+    j1, j2 = (k + 1) % 3, (k + 2) % 3
+    u = _scale(hx[k], _axis(Rt, X, k))
+    ce = _axpy(s2 * hx[j2], _axis(Rt, X, j2), _axpy(s1 * hx[j1], _axis(Rt, X, j1), _vec(CU, X, 0)))
+    return _segment_box(ce, u, _vec(CU, Y, 0), Rt, Y, hy, work)
+
+
+@njit(cache=True, nogil=True)
 def _box_box_pair(p, I, K, CU, Rt, out, r, work):
     """Box–box pair: the smallest of the 24 edge–box distances (12 edges of each box against the other:
     the closest points of two separated boxes are a vertex or an edge point of one of them), or
@@ -503,20 +519,11 @@ def _box_box_pair(p, I, K, CU, Rt, out, r, work):
     best_x = (0.0, 0.0, 0.0)
     best_p = best_q = (0.0, 0.0, 0.0)
     for side in range(2):
-        X, Y = (A, B) if side == 0 else (B, A)
-        hx, hy = (ha, hb) if side == 0 else (hb, ha)
-        cx, cy = _vec(CU, X, 0), _vec(CU, Y, 0)
-        for k in range(3):
-            j1, j2 = (k + 1) % 3, (k + 2) % 3
-            b1, b2 = _axis(Rt, X, j1), _axis(Rt, X, j2)
-            u = _scale(hx[k], _axis(Rt, X, k))
-            for s1 in (-1.0, 1.0):
-                for s2 in (-1.0, 1.0):
-                    ce = _axpy(s2 * hx[j2], b2, _axpy(s1 * hx[j1], b1, cx))
-                    pe, qe, sig, x = _segment_box(ce, u, cy, Rt, Y, hy, work)
-                    dist = _norm(_sub(pe, qe))
-                    if dist < best:
-                        best, best_side, best_k, best_sig, best_x, best_p, best_q = dist, side, k, sig, x, pe, qe
+        for e in range(12):
+            pe, qe, sig, x = _box_edge_to_box(A, B, side, e, ha, hb, CU, Rt, work)
+            dist = _norm(_sub(pe, qe))
+            if dist < best:
+                best, best_side, best_k, best_sig, best_x, best_p, best_q = dist, side, e // 4, sig, x, pe, qe
     if best > _CONTACT:
         X, Y = (A, B) if best_side == 0 else (B, A)
         if abs(best_sig) < 1.0:
@@ -675,23 +682,16 @@ def _box_box_witnesses(p, I, K, CU, Rt, main, r, limit, buf, k, work):
     k0 = k
     for side in range(2):
         X, Y = (A, B) if side == 0 else (B, A)
-        hx, hy = (ha, hb) if side == 0 else (hb, ha)
-        cx, cy = _vec(CU, X, 0), _vec(CU, Y, 0)
-        for ax in range(3):
-            j1, j2 = (ax + 1) % 3, (ax + 2) % 3
-            b1, b2 = _axis(Rt, X, j1), _axis(Rt, X, j2)
-            u = _scale(hx[ax], _axis(Rt, X, ax))
-            for s1 in (-1.0, 1.0):
-                for s2 in (-1.0, 1.0):
-                    ce = _axpy(s2 * hx[j2], b2, _axpy(s1 * hx[j1], b1, cx))
-                    pe, qe, sig, x = _segment_box(ce, u, cy, Rt, Y, hy, work)
-                    gap = _norm(_sub(pe, qe))
-                    if gap > _CONTACT and gap < limit:
-                        _put_oriented(buf, k, gap, _scale(1.0 / gap, _sub(pe, qe)), pe, qe, 0.0, side)
-                        _put_segment(buf, k, side, _axis(Rt, X, ax), sig)
-                        _put_box_point(buf, k, 1 - side, Rt, Y, x, hy)
-                        if _is_new(buf, k, k0, main, r):
-                            k += 1
+        hy = hb if side == 0 else ha
+        for e in range(12):
+            pe, qe, sig, x = _box_edge_to_box(A, B, side, e, ha, hb, CU, Rt, work)
+            gap = _norm(_sub(pe, qe))
+            if gap > _CONTACT and gap < limit:
+                _put_oriented(buf, k, gap, _scale(1.0 / gap, _sub(pe, qe)), pe, qe, 0.0, side)
+                _put_segment(buf, k, side, _axis(Rt, X, e // 4), sig)
+                _put_box_point(buf, k, 1 - side, Rt, Y, x, hy)
+                if _is_new(buf, k, k0, main, r):
+                    k += 1
     return k
 
 
