@@ -109,3 +109,14 @@ def add_simulation_arguments(parser, what: str) -> None:
     parser.add_argument("--dt", type=float, default=0.01, help="control period in s (default: 0.01, i.e. 100 Hz)")
     parser.add_argument("--no-plots", action="store_true", help="skip the figures (summary.json only)")
 
+
+def add_document_arguments(parser, document: str = "JSON document", progress: bool = True) -> None:
+    """``--json``, ``--out`` and (``progress``) ``--no-progress``: the output options of the scripts that
+    measure something and report it as a table or as a JSON ``document``."""
+    from pathlib import Path
+
+    parser.add_argument("--json", action="store_true", help=f"print the {document} to stdout instead of the table")
+    parser.add_argument("--out", type=Path, help=f"also write the {document} to this file")
+    if progress:
+        parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+

@@ -54,14 +54,13 @@ import argparse
 import sys
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
 import pinocchio as pin
 
 import taskstack as ts
-from _common import emit_document, json_safe, machine_setup, setup_line
+from _common import add_document_arguments, emit_document, json_safe, machine_setup, setup_line
 
 #: Control period of the closed loops (s).
 DT = 0.01
@@ -362,8 +361,7 @@ def _require_pink() -> None:
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--json", action="store_true", help="print only the JSON document to stdout")
-    parser.add_argument("--out", type=Path, help="also write the JSON document to this file")
+    add_document_arguments(parser, progress=False)
     parser.add_argument("--case", action="append", choices=list(CASES), help="run only this case (repeatable)")
     parser.add_argument("--compare", action="store_true",
                         help="also time pink on each case's problem, interleaved, and report the ratio")

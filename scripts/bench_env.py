@@ -49,14 +49,13 @@ import argparse
 import statistics
 import sys
 import time
-from pathlib import Path
 from typing import Callable, Sequence
 
 import gymnasium as gym
 from tqdm import tqdm
 
 from taskstack import envs
-from _common import emit_document, json_safe, machine_setup, quiet_native_output, setup_line
+from _common import add_document_arguments, emit_document, json_safe, machine_setup, quiet_native_output, setup_line
 
 #: Benchmark configurations: name → extra keyword arguments of ``gym.make`` (times in s).
 CONFIGS: dict[str, dict] = {
@@ -256,9 +255,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--steps", type=int, default=500, help="timed env steps per repeat (default 500)")
     parser.add_argument("--repeats", type=int, default=3, help="timing repeats, medians reported (default 3)")
     parser.add_argument("--resets", type=int, default=20, help="separately timed resets per repeat (default 20)")
-    parser.add_argument("--json", action="store_true", help="print only the JSON document to stdout")
-    parser.add_argument("--out", type=Path, help="also write the JSON document to this file")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    add_document_arguments(parser)
     args = parser.parse_args(argv)
     for name in ("steps", "repeats"):
         if getattr(args, name) < 1:

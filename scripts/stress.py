@@ -23,9 +23,8 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
-from _common import json_safe, quiet_native_output
+from _common import add_document_arguments, json_safe, quiet_native_output
 
 
 def main(argv=None) -> int:
@@ -40,9 +39,7 @@ def main(argv=None) -> int:
                         help="at most this many env steps per env episode (default: until it ends)")
     parser.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
     parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
-    parser.add_argument("--json", action="store_true", help="print the summary as JSON instead of a table")
-    parser.add_argument("--out", type=Path, help="also write the JSON summary to this file")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    add_document_arguments(parser, "JSON summary")
     args = parser.parse_args(argv)
 
     with quiet_native_output(1, 2):  # PyBullet's build banner, printed from C on import
