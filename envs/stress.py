@@ -60,7 +60,10 @@ locks, three generic QP solvers) at the same kinematics, right after the stack's
 * ``false_optimal_residual``: a level reported ``optimal`` (and every level above it too) whose
   residual differs from the reference's by more than :data:`RESIDUAL_TOLERANCE` × ``max(1, ‖r_k‖ max√w)``
   (``r_k`` the level's task targets, as in the project's hierarchy tests); levels the reference could
-  not solve are skipped (``reference_unsolved``);
+  not solve are skipped (``reference_unsolved``), and so is a level where the stack's q̈ is a feasible
+  point of the reference's own level problem with a lower objective
+  (:func:`taskstack.reference.improves_on`: the reference's QP methods stalled; ``reference_suboptimal``,
+  a figure, not a failure);
 * ``feasible_reported_infeasible``: a level reported ``infeasible`` below the first level of a strict
   stack (the nullspace construction keeps ``z = 0`` feasible there: the levels above already hold every
   lock), or on any level the reference solved.
@@ -107,7 +110,7 @@ import numpy as np
 import pinocchio as pin
 
 import taskstack as ts
-from taskstack.reference import reference_solve
+from taskstack.reference import improves_on, reference_solve
 
 __all__ = ["PATTERNS", "SHAPE_KINDS", "START_KINDS", "TARGET_KINDS", "StressConfig", "default_env_ids", "env_episode",
            "env_robots", "failures", "format_summary", "kinematic_episode", "run"]
@@ -196,7 +199,8 @@ def default_env_ids() -> dict[str, tuple[str, ...]]:
 def _empty_kinematic() -> dict:
     return {"episodes": 0, "control_steps": 0, "non_finite": 0, "exceptions": {}, "level_statuses": {},
             "step_statuses": {}, "bound_violations": {"acceleration_rows": 0, "position": 0, "velocity": 0},
-            "false_optimal_rows": 0, "reference_checks": 0, "reference_unsolved": 0, "false_optimal_residual": 0,
+            "false_optimal_rows": 0, "reference_checks": 0, "reference_unsolved": 0, "reference_suboptimal": 0,
+            "false_optimal_residual": 0,
             "feasible_reported_infeasible": 0, "margin_m": {}, "episodes_with_obstacles": 0,
             "feasible_episodes": 0, "feasible_below_margin": 0, "coverage": {}, "examples": {}}
 
@@ -668,6 +672,11 @@ def _reference_check(figures, stack, out, kin, desc, step) -> None:
         else:
             scale = 1.0
         if abs(report.residual - ref.residuals[k]) > RESIDUAL_TOLERANCE * scale:
+            if report.residual < ref.residuals[k] and improves_on(stack, kin, ref, k, out.qdd):
+                figures["reference_suboptimal"] += 1  # the stack's q̈ is a better feasible point: the reference stalled
+                _example(figures, "reference_suboptimal", dict(desc, step=step, level=report.name,
+                                                               residual=report.residual, reference=ref.residuals[k]))
+                return
             figures["false_optimal_residual"] += 1
             _example(figures, "false_optimal_residual",
                      dict(desc, step=step, level=report.name, residual=report.residual,
@@ -1187,7 +1196,8 @@ def format_summary(summary: dict) -> str:
     row("level statuses other than optimal", _fmt_counts(k["level_statuses"]))
     row("step statuses other than optimal", _fmt_counts(k["step_statuses"]))
     row("joint-bound violations (rows, q, v)", "{acceleration_rows}, {position}, {velocity}".format(**k["bound_violations"]))
-    row("reference checks (unsolved by the reference)", f"{k['reference_checks']} ({k['reference_unsolved']})")
+    row("reference checks (unsolved, suboptimal)",
+        f"{k['reference_checks']} ({k['reference_unsolved']}, {k.get('reference_suboptimal', 0)})")
     row("false optimal (residual, rows)", f"{k['false_optimal_residual']}, {k['false_optimal_rows']}")
     row("feasible levels reported infeasible", k["feasible_reported_infeasible"])
     row("episodes with obstacles / feasible", f"{k['episodes_with_obstacles']} / {k['feasible_episodes']}")

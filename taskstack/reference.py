@@ -269,3 +269,75 @@ def _soft(stack, levels, hard_G, hard_h, solvers) -> ReferenceSolution:
     residuals = [float(np.linalg.norm(Mk @ x - rk)) for Mk, rk, _, _ in levels]
     slacks = [float(np.maximum(Gk @ x - hk, 0.0).max()) if Gk.shape[0] else 0.0 for _, _, Gk, hk in levels]
     return ReferenceSolution(x, residuals, slacks, [y is not None] * len(levels))
+
+
+def _holds(C, x, bound, tol, side) -> bool:
+    """``side · (C x − bound) ≤ tol · (|C||x| + |bound| + 1)`` for every row (side +1: ≤, −1: ≥)."""
+    if not C.shape[0]:
+        return True
+    finite = np.isfinite(bound)
+    Cx = C[finite] @ x
+    size = np.abs(C[finite]) @ np.abs(x) + np.abs(bound[finite]) + 1.0
+    return bool(np.all(side * (Cx - bound[finite]) <= tol * size))
+
+
+def _objective(M, r, G, h, eps, mu, x) -> float:
+    """Eq. (1.9)'s level objective ``½‖M x − r‖² + ½‖s‖² + ½εμ²‖x‖²`` with ``s = max(G x − h, 0)``."""
+    s = np.maximum(G @ x - h, 0.0) if G.shape[0] else np.zeros(0)
+    return float(0.5 * np.sum((M @ x - r) ** 2) + 0.5 * s @ s + 0.5 * eps * mu**2 * x @ x)
+
+
+def improves_on(stack, kin: Kinematics, ref: ReferenceSolution, k: int, qdd: np.ndarray, *,
+                tol: float = 1e-7) -> bool:
+    """True if ``qdd`` proves that the reference missed the optimum of level ``k``.
+
+    That is the case when ``qdd`` is a feasible point of the reference's own level-k problem (module
+    docstring) and its objective is lower by more than ``tol`` of the objective's size. Feasible means
+    three things, each to ``tol`` of the row's size ``|C_i||x| + |bound| + 1``:
+
+    * the hard rows hold;
+    * ``M_j q̈ = M_j q̈_ref`` for every level j above, which is sufficient for the reference's equality
+      locks;
+    * ``G_j q̈ ≤ max(h_j, G_j q̈_ref)``, so no slack above grows.
+
+    A soft stack is one QP, so it checks the hard rows and eq. (1.10)'s whole objective. A generic QP
+    method can stall at a degenerate vertex, or stop at its tolerance on a badly scaled level. Such a
+    point is then a failure of the reference, not of the answer under test.
+
+    Args:
+        stack: The :class:`~taskstack.stack.TaskStack` that ``ref`` solved.
+        kin: The kinematics ``ref`` was solved at.
+        ref: :func:`reference_solve`'s answer.
+        k: Level index (0 = highest priority).
+        qdd: The joint accelerations under test (rad/s²).
+        tol: Relative tolerance of the rows and of the objective.
+
+    Raises:
+        InvalidParameterError: ``k`` is not a level index of ``stack``.
+    """
+    n_levels = len(stack.levels)
+    if not 0 <= k < n_levels:
+        raise InvalidParameterError(f"level index k={k!r} is not one of the stack's levels 0..{n_levels - 1}")
+    x = np.asarray(qdd, dtype=float)
+    levels, (C, lo, hi) = _level_rows(stack, kin)
+    if not (_holds(C, x, hi, tol, 1.0) and _holds(C, x, lo, tol, -1.0)):
+        return False
+    if stack.mode == "soft":
+        def total(y):
+            return sum(w * _objective(M, r, G, h, 0.0, 1.0, y)
+                       for w, (M, r, G, h) in zip(stack.level_weights, levels))
+        mu = _scale(np.vstack([np.sqrt(w) * M for w, (M, _, _, _) in zip(stack.level_weights, levels)]),
+                    np.vstack([G for _, _, G, _ in levels]))
+        f_x = total(x) + 0.5 * stack.epsilon * mu**2 * x @ x
+        f_ref = total(ref.qdd) + 0.5 * stack.epsilon * mu**2 * ref.qdd @ ref.qdd
+        return f_x < f_ref - tol * (abs(f_ref) + 1.0)
+    for M, _, G, h in levels[:k]:
+        target = M @ ref.qdd
+        if not (_holds(M, x, target, tol, 1.0) and _holds(M, x, target, tol, -1.0)):
+            return False
+        if not _holds(G, x, np.maximum(h, G @ ref.qdd), tol, 1.0):
+            return False
+    M, r, G, h = levels[k]
+    mu = _scale(M, G)
+    f_ref = _objective(M, r, G, h, stack.epsilon, mu, ref.qdd)
+    return _objective(M, r, G, h, stack.epsilon, mu, x) < f_ref - tol * (abs(f_ref) + 1.0)

@@ -365,3 +365,93 @@ def test_recorded_rounding_level_rows_do_not_pin_a_free_direction(case):
         assert abs(ref.residuals[k] - third[k]) <= 1e-6 * scale, f"level {k + 1}: the references disagree"
         assert abs(lvl.residual - ref.residuals[k]) <= 1e-6 * scale, (
             f"level {k + 1}: residual {lvl.residual:.9g}, reference {ref.residuals[k]:.9g}, third {third[k]:.9g}")
+
+
+# --------------------------------------------------------------------------- a row that cannot hold, at rounding level
+def _rounding_row_stack(rng, nv, with_tiny_row=True):
+    """Level 1: inequality rows with no tasks, one of them ``c·q̈ ≤ −b`` with ‖c‖ ~ 1e-11 (a distance
+    Jacobian that is 0 in exact kinematics, with rounding left in it) and b ≥ 1, so it cannot hold.
+    Level 2: random task rows. Hard: a box."""
+    G = rng.standard_normal((3, nv))
+    h = np.abs(rng.standard_normal(3)) + 1.0  # these hold at q̈ = 0
+    b = 10.0 ** rng.uniform(0, 1.5)
+    tiny = 10.0 ** rng.uniform(-12, -10) * rng.standard_normal((1, nv))
+    rows = [FixedRows(G, np.full(3, -np.inf), h, name="holdable")]
+    if with_tiny_row:
+        rows.append(FixedRows(tiny, [-np.inf], [-b], name="rounding"))
+    m = int(rng.integers(1, nv + 1))
+    task = FixedTask(rng.standard_normal((m, nv)), 10.0 * rng.standard_normal(m), name="task")
+    box = 10.0 ** rng.uniform(0.5, 1.5)
+    levels = [ts.Level([], inequalities=rows), ts.Level([task])]
+    return ts.TaskStack(FakeRobot(nv), levels, hard=[BoxRows(np.eye(nv), np.full(nv, -box), np.full(nv, box),
+                                                             name="box")]), b
+
+
+def test_a_row_at_rounding_level_that_cannot_hold_does_not_pin_the_levels_below():
+    """80 random stacks (nv 3–7): level 1 holds a row ``c·q̈ ≤ −b`` with ‖c‖ 1e-12…1e-10 that cannot hold, so
+    its slack is b to within rounding whatever q̈ does. Its lock ``c·q̈ ≤ −b + s`` must not cut the levels
+    below down to a half-space of rounding noise. That was the stress run's Z1 case (episode 2156): the level
+    under it reported 27.05 where the reference found 0.30. Level 2 must equal the reference of the same
+    stack without that row, and the row's slack must be b."""
+    rng = np.random.default_rng(2156)
+    for case in range(80):
+        nv = int(rng.integers(3, 8))
+        state = rng.bit_generator.state
+        stack, b = _rounding_row_stack(rng, nv)
+        rng.bit_generator.state = state
+        without, _ = _rounding_row_stack(rng, nv, with_tiny_row=False)
+        out = stack.solve(None)
+        ref = reference_solve(without, None)
+        assert out.ok, f"case {case}: {[(lvl.status.value, lvl.method) for lvl in out.levels]}"
+        assert abs(out.levels[0].slack - b) <= 1e-8 * b, f"case {case}: slack {out.levels[0].slack} vs {b}"
+        scale = max(1.0, float(np.linalg.norm(stack.levels[1].tasks[0].b)))
+        assert abs(out.levels[1].residual - ref.residuals[1]) <= 1e-6 * scale, (
+            f"case {case}: level 2 residual {out.levels[1].residual:.9g}, reference {ref.residuals[1]:.9g}")
+
+
+def test_improves_on_detects_a_better_feasible_point_and_nothing_else():
+    """``improves_on`` (the stress run's test of a stalled reference): for 60 random synthetic stacks it is False
+    for the reference's own answer. It is False for the stack's answer wherever the two agree. For the stack's
+    answer against a degraded reference (q̈ moved off the last level's optimum along the levels' common free
+    directions, still in the box), it is True. For a point outside the box, it is False."""
+    from taskstack.reference import ReferenceSolution, improves_on
+
+    rng = np.random.default_rng(77)
+    checked = 0
+    for case in range(60):
+        nv = int(rng.integers(3, 9))
+        stack = synthetic_stack(rng, nv)
+        out = stack.solve(None)
+        ref = reference_solve(stack, None)
+        last = len(stack.levels) - 1
+        assert not improves_on(stack, None, ref, last, ref.qdd), f"case {case}"
+        assert not improves_on(stack, None, ref, last, out.qdd), f"case {case}"
+        outside = ref.qdd.copy()
+        outside[0] = 10.0 * np.abs(ref.qdd).max() + 1e3
+        assert not improves_on(stack, None, ref, last, outside), f"case {case}"
+        # A degraded reference: off the last level's optimum, in a direction no level above sees.
+        Ms = [np.vstack([t.compute(None).A for t in lvl.tasks] or [np.zeros((0, nv))])
+              for lvl in stack.levels[:last]]
+        Gs = [np.vstack([i.compute(None).C for i in lvl.inequalities] or [np.zeros((0, nv))])
+              for lvl in stack.levels[:last]]
+        above = np.vstack(Ms + Gs + [np.zeros((0, nv))])
+        _, S, Vt = np.linalg.svd(above) if above.shape[0] else (None, np.zeros(0), np.eye(nv))
+        free = Vt[int(np.sum(S > 1e-9 * max(S.max(initial=0.0), 1.0))):].T
+        if not free.shape[1] or not stack.levels[last].tasks:
+            continue
+        M_last = np.vstack([t.compute(None).A for t in stack.levels[last].tasks])
+        if np.linalg.norm(M_last @ free) < 1e-3:
+            continue
+        step = free @ np.linalg.svd(M_last @ free)[2][0]  # the free direction the last level sees most
+        degraded = ref.qdd + 0.05 * stack.hard[-1].rows.upper[0] * step * rng.choice([-1.0, 1.0])
+        if not out.ok or not _holds_hard(stack, degraded):
+            continue
+        worse = ReferenceSolution(degraded, ref.residuals, ref.slacks, ref.feasible)
+        assert improves_on(stack, None, worse, last, out.qdd), f"case {case}"
+        checked += 1
+    assert checked >= 10, checked
+
+
+def _holds_hard(stack, x):
+    return all(np.all(rows.C @ x >= rows.lower - 1e-12) and np.all(rows.C @ x <= rows.upper + 1e-12)
+               for rows in (term.compute(None) for term in stack.hard))

@@ -53,7 +53,7 @@ the certificate accepts anyway; the box rows are projected exactly at the end.
 **After the solve.** ``x̂ ← x̂ + Z z``; unless it is the last level,
 ``Z ← Z N`` with N a basis of the nullspace of ``MZ``, rank decided by QR
 pivots above ``rank_tol · μ``; the level's rows join the locks with their
-slack, ``G x ≤ h + s``. A level left with nz = 0 only reports how far its
+slack, ``G x ≤ h + s`` (with the certificate's room when s > 0, :func:`_lock_bound`). A level left with nz = 0 only reports how far its
 rows are violated; a level with non-finite rows is skipped.
 
 Every answer is certified (:mod:`taskstack.solvers.certificate`) on the
@@ -442,6 +442,22 @@ def level_qp(tasks, own, hard, state, k, stage, settings):
 
 
 @njit(cache=True, nogil=True)
+def _lock_bound(h, s):
+    """The lock ``G_i x ≤ h_i + s_i`` of an own row with slack ``s_i ≥ 0``, with the certificate's room.
+
+    The level was certified to ``TOLERANCE (|G_i||x| + |h_i| + ‖G_i‖∞)`` on its row ``G_i x − s_i ≤ h_i``;
+    the sum ``h_i + s_i`` of a row that could not hold cancels (a row bound −3.26 m/s² and a slack
+    3.26 m/s² lock at 1e-16), and the levels below would hold the lock to a resolution the level above
+    never had: a row with coefficients at rounding level (a distance Jacobian of 5e-11 that is 0 in exact
+    kinematics) then pins the free directions in a half-space of rounding noise. So a row with slack
+    keeps its room, ``h_i + s_i + TOLERANCE (|h_i| + s_i)``; a row without slack is locked at ``h_i``.
+    """
+    if s > 0.0:
+        return h + s + TOLERANCE * (abs(h) + s)
+    return h
+
+
+@njit(cache=True, nogil=True)
 def _apply(lv, MZ, own, state, k, stage, y, lock, settings, report):
     """Apply level k's certified stage solution y: ``x̂ + Z z``, the nullspace lock (of the level's rows on
     the free basis, MZ), the inequality locks."""
@@ -458,7 +474,7 @@ def _apply(lv, MZ, own, state, k, stage, y, lock, settings, report):
         for i in range(ms):
             s = lv.c[i] * max(y[nz + i], 0.0) if stage == SLACK else 0.0
             report.slack[own.starts[k] + i] = s
-            h_locked[i] += s
+            h_locked[i] = _lock_bound(lv.h[i], s)
         LG = np.concatenate((LG, lv.G))
         Lh = np.concatenate((Lh, h_locked))
     return State(x_new, Z_new, LG, Lh, True)
@@ -477,7 +493,10 @@ def _no_freedom(own, state, k, report):
     for i in range(ms):
         viol[i] = max(Gx[i] - h[i], 0.0)
         report.slack[own.starts[k] + i] = viol[i]
-    return State(state.x_hat, state.Z, np.concatenate((state.LG, G)), np.concatenate((state.Lh, h + viol)),
+    h_locked = np.empty(ms)
+    for i in range(ms):
+        h_locked[i] = _lock_bound(h[i], viol[i])
+    return State(state.x_hat, state.Z, np.concatenate((state.LG, G)), np.concatenate((state.Lh, h_locked)),
                  state.widen)
 
 
