@@ -552,7 +552,7 @@ def _draw_kinematic(seed: int, index: int, robots: Sequence[str]) -> _Episode:
         for _ in range(20):
             obstacles, shape_kinds = _obstacles(ctx, rng, end, target)
             avoid = ts.CollisionDistance(robot, obstacles, self_collision=self_collision, safety_distance=d_s,
-                                         influence_distance=d_s + rng.uniform(0.05, 0.15), name="avoid")
+                                         influence_distance=d_s + rng.uniform(0.05, 0.15), dt=dt, name="avoid")
             if avoid.distance(robot.update(q0, v0)) >= d_s + 0.01:
                 break
             if self_collision and rng.random() < 0.5:

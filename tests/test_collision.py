@@ -789,6 +789,8 @@ def test_bad_input_gets_clear_exceptions(panda):
         CollisionDistance(panda, [ball], kp=0.0)
     with pytest.raises(ts.InvalidParameterError, match="witness_gap"):
         CollisionDistance(panda, [ball], witness_gap=-0.01)
+    with pytest.raises(ts.InvalidParameterError, match="dt.*0.0"):
+        CollisionDistance(panda, [ball], dt=0.0)
     with pytest.raises(ts.InvalidParameterError, match="fixed to the world"):
         CollisionDistance(panda, [ball], links=["panda_link0"])
     with pytest.raises(ts.InvalidParameterError, match="same joint"):

@@ -872,13 +872,46 @@ def braking_deceleration(e, rate, kp, kd):
 
 
 @njit(cache=True, nogil=True)
-def rows(ids, out, I, K, CU, J, dJ, v, masks, obs, safety, kp, kd, second):
+def one_step_bound(e, rate, drift, dt):
+    """The least ``u = C q̈`` (m/s²) that keeps ``e = d − d_s`` (m) from crossing 0 within one control period
+    ``dt`` (s) of constant q̈, for a pair closing at ``ḋ = rate`` (m/s) with ``d̈ = u + drift``; a pair already
+    inside (e < 0) may not go deeper.
+
+    Over one period, to second order in δt (``drift``, ``J̇ v`` with the second-order terms, is the
+    distance's curvature along v; its change with q̈ enters e⁺ at order δt³, see below), with
+    ``a = max(e, 0) + δt ḋ``:
+
+    * constant q̈ integrated exactly (a zero-order hold: a simulator, a robot):
+      ``e⁺ = e + δt ḋ + ½δt² (u + drift)``, so ``u ≥ −2a/δt² − min(drift, 0)``;
+    * semi-implicit Euler (:func:`taskstack.simulation.integrate`, ``q⁺ = q + δt (v + δt q̈)``):
+      ``e⁺ = e + δt ḋ + δt² u + ½δt² drift``, so ``u ≥ −a/δt² − min(drift, 0)/2``.
+
+    The curvature is taken along v, but the period moves the joints at ``v + θ δt q̈``. A controller using its
+    period's authority has ``δt q̈`` of the order of v, so the curvature the step meets can differ from
+    ``drift`` by as much as ``drift`` itself. A curvature that bends the pair apart (``drift > 0``) therefore
+    gets no credit; one that bends it together is kept. On 600 random states next to a sphere (Panda, UR5;
+    δt 0.01–0.1 s, 1.5 rad/s, 0.02 rad from q̈ per step) the worst crossing is then 0.02 mm; with the
+    credit it is 6 mm, and 17 mm without this bound.
+
+    Returns the larger of the two bounds, so ``e⁺ ≥ min(e, 0)`` under either integrator. The
+    continuous-time damper and braking bounds do not see δt. With ``k_d δt > 1`` (δt > 0.05 s at the
+    default k_p = 100) the damper alone lets a receding pair be pulled back through d_s within one step.
+    """
+    a = max(e, 0.0) + dt * rate
+    bend = min(drift, 0.0)  # no credit for curvature that bends the pair apart (see above)
+    hold = -2.0 * a / (dt * dt) - bend
+    euler = -a / (dt * dt) - 0.5 * bend
+    return hold if hold > euler else euler
+
+
+@njit(cache=True, nogil=True)
+def rows(ids, out, I, K, CU, J, dJ, v, masks, obs, safety, kp, kd, dt, second):
     """Rows, lower bounds and ḋ of the pairs ``ids`` with narrow-phase results ``out`` (M, ``N_OUT``).
 
     Returns ``(C, R)``: ``C = nᵀ(J_{w_a} − J_{w_b})`` (M, nv) in m/rad and the rows of ``R`` (4, M):
     ``d`` (m), ``lower`` (m/s², for ``C q̈ ≥ lower``), ``ḋ`` (m/s) and ``upper = +inf``. ``J``, ``dJ``: ᴬJ and ᴬJ̇ (6, nv); ``v``
-    (nv,) rad/s; ``safety`` d_s (m), ``kp`` (1/s²), ``kd`` (1/s); ``second``: add the
-    second-order term of :func:`second_order`.
+    (nv,) rad/s; ``safety`` d_s (m), ``kp`` (1/s²), ``kd`` (1/s); ``dt`` the control period (s) of
+    :func:`one_step_bound`, 0 for none; ``second``: add the second-order term of :func:`second_order`.
 
     Per side (joint slot k, spatial twist (v_s, ω) = ᴬJ_k v, drift A = ᴬJ̇_k v, drift point p):
     ``s = [n; p × n]`` gives the row ``sᵀ ᴬJ_k`` and
@@ -939,7 +972,13 @@ def rows(ids, out, I, K, CU, J, dJ, v, masks, obs, safety, kp, kd, second):
         R[0, m] = d
         lower = -kp * (d - safety) - drift - kd * rate  # the damper
         brake = braking_deceleration(d - safety, rate, kp, kd) - drift  # closing too fast for it
-        R[1, m] = brake if brake > lower else lower
+        if brake > lower:
+            lower = brake
+        if dt > 0.0:  # a discrete-time controller: no crossing within its period
+            step = one_step_bound(d - safety, rate, drift, dt)
+            if step > lower:
+                lower = step
+        R[1, m] = lower
         R[2, m] = rate
         R[3, m] = np.inf
     return C, R
@@ -952,7 +991,7 @@ MAX_WITNESSES = 24
 
 @njit(cache=True, nogil=True)
 def evaluate(H, core_local, Rt_local, robot_slot, CU, Rt, I, K, broad_sq, prev,
-             J, dJ, v, masks, obs, influence, safety, kp, kd, second, gap, dsq, narrow, status):
+             J, dJ, v, masks, obs, influence, safety, kp, kd, dt, second, gap, dsq, narrow, status):
     """One evaluation of the term: world cores, broad phase, closed-form narrow phase, witnesses, rows.
 
     Writes the robot bodies' world cores and rotations into ``CU`` and ``Rt`` (from the joint
@@ -1017,5 +1056,5 @@ def evaluate(H, core_local, Rt_local, robot_slot, CU, Rt, I, K, broad_sq, prev,
                 for j in range(k, k_next):
                     ids[j] = cand[r]
                 k = k_next
-    C, R = rows(ids[:k], sel[:k], I, K, CU, J, dJ, v, masks, obs, safety, kp, kd, second)
+    C, R = rows(ids[:k], sel[:k], I, K, CU, J, dJ, v, masks, obs, safety, kp, kd, dt, second)
     return cand, ids[:k].copy(), n_closest, C, R

@@ -90,6 +90,14 @@ overdamped ``k_d``; any closing speed when underdamped) gets the stronger bound
 never grows, so ``d_s`` is reached at most at zero speed; where no q̈ within the hard
 bounds gives it, the level's slack reports the shortfall.
 
+These are continuous-time bounds. A controller that holds q̈ for a period δt (given as
+``dt``) also gets the one-step bound of
+:func:`taskstack.collision._kernels.one_step_bound`: the distance after one
+period stays ≥ d_s to second order in δt, for constant q̈ integrated
+exactly (a simulator, a robot) and for semi-implicit Euler. Without it a large period breaks the guarantee: with
+``k_d δt > 1`` the damper's allowance pulls a receding pair back through ``d_s`` within one
+step.
+
 **Implementation per step** (cost matters: this runs inside every control step).
 Steps 2–4 are one compiled call (:func:`taskstack.collision._kernels.evaluate`,
 numba) over precomputed pair tables:
@@ -359,6 +367,10 @@ class CollisionDistance(InequalityTerm):
             (exact for every pair; see the module docstring). False gives the
             classical first-order row: less safe at speed, and hardly cheaper now that the
             rows are compiled (under a microsecond for 20 rows).
+        dt: Control period δt (s) > 0 of a discrete-time controller, or None (continuous time). Given, every
+            row also keeps the pair from crossing d_s within one period of constant q̈
+            (:func:`taskstack.collision._kernels.one_step_bound`): the continuous-time bounds do
+            not see δt, and with ``k_d δt > 1`` the damper alone lets a pair through d_s in one step.
         name: Term name.
 
     Attributes:
@@ -368,7 +380,7 @@ class CollisionDistance(InequalityTerm):
         n_closest: How many leading rows of the last evaluated step are closest-point rows.
 
     Raises:
-        InvalidParameterError: negative ``d_s``, ``d_influence ≤ d_s``, non-positive ``k_p``,
+        InvalidParameterError: negative ``d_s``, ``d_influence ≤ d_s``, non-positive ``k_p`` or ``dt``,
             bad obstacles or pairs.
         UnknownFrameError: a link name that is not a collision link of the robot (the
             message lists them).
@@ -378,12 +390,12 @@ class CollisionDistance(InequalityTerm):
                  self_collision: bool | PairSelection | Sequence[tuple[str, str]] = False,
                  collision_model: RobotCollisionModel | None = None, safety_distance: float = 0.05,
                  influence_distance: float = 0.15, kp: float = 100.0, kd: float | None = None,
-                 witness_gap: float = 0.03, second_order: bool = True,
+                 witness_gap: float = 0.03, second_order: bool = True, dt: float | None = None,
                  name: str | None = None):
         super().__init__(robot.nv, name)
         self.robot = robot
         self._model = robot.model
-        self._set_parameters(safety_distance, influence_distance, kp, kd, witness_gap, second_order)
+        self._set_parameters(safety_distance, influence_distance, kp, kd, witness_gap, second_order, dt)
         cm = self.collision_model = _collision_model(robot, collision_model)
         robot_bodies, of_link = _robot_bodies(robot, cm)
         obstacle_links = _obstacle_links(robot, cm, links)
@@ -405,8 +417,9 @@ class CollisionDistance(InequalityTerm):
         self._core_local, self._Rt_local = _local_cores(robot_bodies)
         self._allocate(len(bodies))
 
-    def _set_parameters(self, safety_distance, influence_distance, kp, kd, witness_gap, second_order) -> None:
+    def _set_parameters(self, safety_distance, influence_distance, kp, kd, witness_gap, second_order, dt) -> None:
         self.second_order = bool(second_order)
+        self.dt = None if dt is None else as_scalar("dt", dt, minimum=0.0, strict=True)
         self.safety_distance = as_scalar("safety_distance", safety_distance)
         if self.safety_distance < 0:
             raise InvalidParameterError(f"safety_distance must be >= 0 (m), got {safety_distance!r}")
@@ -512,7 +525,8 @@ class CollisionDistance(InequalityTerm):
         cand, ids, n_closest, C, R = _kernels.evaluate(
             self._H, self._core_local, self._Rt_local, self._robot_slot, self._CU, self._Rt, self._I, self._K,
             self._broad_sq, self._prev, data.J, data.dJ, kin.v, self._masks, self._obs,
-            self.influence_distance, self.safety_distance, self.kp, self.kd, self.second_order, self.witness_gap,
+            self.influence_distance, self.safety_distance, self.kp, self.kd, self.dt or 0.0, self.second_order,
+            self.witness_gap,
             self._dsq, self._narrow_out, self._status)
         d, lower, ddot, upper = R
         return _Evaluation(ids, d, ddot, C, lower, upper, cand, n_closest)
