@@ -182,12 +182,34 @@ def test_dual_active_set_finds_the_exact_optimum_of_inequality_qps(seed):
     np.testing.assert_allclose(result.x, expected, atol=1e-9)
 
 
-@pytest.mark.xfail(strict=True, reason="known: the certificate's condition estimate (~1e5) is below cond(H) (~1e8) "
-                   "here, so a stationarity residual of 2.8e-9 fails its 2.5e-9 tolerance and the fallback-free "
-                   "solver reports uncertified; found by the random test below on 2026-12-18")
 def test_recorded_borderline_qp_is_certified():
-    """The random QP (seed 20353671, n = 19, m = 21) on which the certificate rejects the dual active set's answer."""
+    """The random QP (seed 20353671, n = 19, m = 21) on which the certificate used to reject the dual active set's
+    answer: its condition estimate from the factor's diagonal was ~1e5 where cond(H) is ~1e8, so a stationarity
+    residual of 2.8e-9 failed a 2.5e-9 tolerance. The 1-norm estimate brings the tolerance to cond(H)'s."""
     test_dual_active_set_agrees_with_quadprog_on_random_qps.hypothesis.inner_test(20353671, 19, 21)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 25), st.floats(0.0, 12.0))
+def test_condition_estimate_is_a_close_lower_bound_of_the_1_norm_condition_number(seed, n, decades):
+    """``condition_estimate`` against numpy's exact ``cond(H, 1)`` on random SPD matrices (random orthogonal basis,
+    eigenvalues spread over up to 12 decades): never above it (it is a lower bound, up to rounding), and within
+    a factor of 10 of it (Hager–Higham is exact or nearly so in practice); the diagonal ratio it refines can be
+    off by orders of magnitude on the same matrices."""
+    from taskstack._linalg import cholesky
+    from taskstack.solvers.certificate import condition_estimate
+
+    rng = np.random.default_rng(seed)
+    Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    H = (Q * 10.0 ** rng.uniform(-decades, 0.0, n)) @ Q.T
+    H = 0.5 * (H + H.T)
+    ok, L = cholesky(H)
+    if not ok:  # rounding made H indefinite (only at the far end of the spread)
+        return
+    exact = np.linalg.cond(L @ L.T, 1)
+    estimate = condition_estimate(L)
+    assert estimate <= exact * (1.0 + 1e-6), (estimate, exact)
+    assert estimate >= exact / 10.0, (estimate, exact)
 
 
 @settings(max_examples=60, deadline=None)

@@ -28,7 +28,9 @@ made of, so the test means the same for a task weighted 1e-3 and 1e7:
 
 :data:`TOLERANCE` (1e-9) bounds the primal residual. The other two are
 bounded by ``dual_tolerance(κ) = min(1e-6, max(1e-9, 100 u κ))`` (u the unit
-roundoff, κ an estimate of cond(H) from its triangular factor): an exact
+roundoff, κ an estimate of cond(H) from its triangular factor: the ratio of its
+diagonal, and where the residuals exceed that bound, the 1-norm estimate of
+:func:`condition_estimate`): an exact
 solution of a QP with cond(H) = κ, rounded, has a stationarity residual near
 ``u κ`` — a fixed bound would reject correct answers of ill-conditioned QPs,
 while a wrong active set leaves residuals of order 1e-3 to 1. The hierarchy
@@ -44,7 +46,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .._linalg import cholesky
+from .._linalg import backward, cholesky, forward
 
 #: Bound on the relative primal residual of a certified solution (and the least bound of the other two).
 TOLERANCE = 1e-9
@@ -68,6 +70,82 @@ def dual_tolerance(L):
         return DUAL_TOLERANCE_CAP
     kappa = (big / small) ** 2
     return min(DUAL_TOLERANCE_CAP, max(TOLERANCE, 100.0 * _UNIT_ROUNDOFF * kappa))
+
+
+@njit(cache=True, nogil=True)
+def _solve_factored(L, b):
+    """``H⁻¹ b`` with ``H = L Lᵀ``."""
+    y = np.empty(b.shape[0])
+    forward(L, b, y)
+    x = np.empty(b.shape[0])
+    backward(L, y, x)
+    return x
+
+
+@njit(cache=True, nogil=True)
+def condition_estimate(L):
+    """An estimate of ``κ₁(H) = ‖H‖₁ ‖H⁻¹‖₁`` for ``H = L Lᵀ`` (L lower-triangular with a nonzero diagonal).
+
+    ``‖H‖₁`` is exact. ``‖H⁻¹‖₁`` comes from Hager's estimator as refined by Higham (the method of LAPACK's
+    condition estimators): at most five pairs of solves with H, then the alternating-sign test vector
+    ``b_i = (−1)^i (1 + i/(n − 1))``. It costs O(n²) per solve and is exact or nearly so in practice. Like
+    every estimate of ‖H⁻¹‖₁ it is a lower bound, but a far closer one than the diagonal ratio of
+    :func:`dual_tolerance`: that ratio saw 1e5 on a QP with cond(H) 1e8.
+    """
+    n = L.shape[0]
+    norm_h = 0.0
+    for j in range(n):
+        col = 0.0
+        for i in range(n):
+            h = 0.0
+            for k in range(min(i, j) + 1):
+                h += L[i, k] * L[j, k]
+            col += abs(h)
+        norm_h = max(norm_h, col)
+    x = np.full(n, 1.0 / n)
+    est = 0.0
+    for it in range(5):
+        y = _solve_factored(L, x)
+        new = 0.0
+        for i in range(n):
+            new += abs(y[i])
+        if it > 0 and new <= est:
+            break
+        est = new
+        xi = np.empty(n)
+        for i in range(n):
+            xi[i] = 1.0 if y[i] >= 0.0 else -1.0
+        z = _solve_factored(L, xi)  # H is symmetric: H⁻ᵀ ξ = H⁻¹ ξ
+        j_max, z_max, zx = 0, 0.0, 0.0
+        for i in range(n):
+            zx += z[i] * x[i]
+            if abs(z[i]) > z_max:
+                j_max, z_max = i, abs(z[i])
+        if it > 0 and z_max <= zx:
+            break
+        x = np.zeros(n)
+        x[j_max] = 1.0
+    alt = np.empty(n)
+    for i in range(n):
+        alt[i] = (-1.0) ** i * (1.0 + (i / (n - 1) if n > 1 else 0.0))
+    y = _solve_factored(L, alt)
+    alt_est = 0.0
+    for i in range(n):
+        alt_est += abs(y[i])
+    est = max(est, 2.0 * alt_est / (3.0 * n))
+    return norm_h * est
+
+
+@njit(cache=True, nogil=True)
+def dual_holds(L, stationarity, complementarity):
+    """``(held, tolerance)``: the dual residuals against :func:`dual_tolerance`; where they exceed it, against
+    the tolerance of :func:`condition_estimate`'s κ (a closer lower bound of cond(H), computed only then)."""
+    tol = dual_tolerance(L)
+    if (stationarity <= tol and complementarity <= tol) or tol >= DUAL_TOLERANCE_CAP or L.shape[0] == 0:
+        return stationarity <= tol and complementarity <= tol, tol
+    kappa = condition_estimate(L)
+    tol = min(DUAL_TOLERANCE_CAP, max(tol, 100.0 * _UNIT_ROUNDOFF * kappa))
+    return stationarity <= tol and complementarity <= tol, tol
 
 
 class Certificate(NamedTuple):
@@ -228,5 +306,5 @@ def certify(H, g, C, lower, upper, x, duals, big: float = 1e20) -> Certificate:
     p, s, c = kkt_residuals(grad, mag, floor, np.ascontiguousarray(C, dtype=float), np.asarray(lower, dtype=float),
                             np.asarray(upper, dtype=float), x, np.asarray(duals, dtype=float), big)
     ok, L = cholesky(H)
-    tol = float(dual_tolerance(L)) if ok else DUAL_TOLERANCE_CAP
+    tol = float(dual_holds(L, s, c)[1]) if ok else DUAL_TOLERANCE_CAP
     return Certificate(float(p), float(s), float(c), tol)

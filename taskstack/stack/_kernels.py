@@ -70,7 +70,7 @@ from numba import njit
 
 from .._linalg import least_squares_factor, matmul, matvec, nullspace_basis, rmatvec
 from ..solvers._dual_active_set import QP_INFEASIBLE, QP_OPTIMAL, dual_active_set
-from ..solvers.certificate import TOLERANCE, dual_tolerance, kkt_residuals
+from ..solvers.certificate import TOLERANCE, dual_holds, kkt_residuals
 
 _CONSTANT_ROW = 1e-12  # ‖C_i Z‖∞ / ‖C_i‖∞ at or below which a row no longer depends on z
 
@@ -390,8 +390,7 @@ def certified(stage_qp, y, duals, big):
         fvec = max(fvec, abs(f[k]))
     floor = max(fmax, 1.0 if n > nz else 0.0) * (fmax * ysum + fvec)
     pr, st, c = kkt_residuals(grad, mag, floor, stage_qp.rows, stage_qp.lo, stage_qp.hi, y, duals, big)
-    tol = dual_tolerance(stage_qp.L)
-    return pr <= TOLERANCE and st <= tol and c <= tol
+    return pr <= TOLERANCE and dual_holds(stage_qp.L, st, c)[0]
 
 
 @njit(cache=True, nogil=True)
