@@ -9,6 +9,9 @@ float64 arrays and returns new C-contiguous arrays.
 * :func:`matmul`, :func:`matvec`, :func:`rmatvec` — products;
 * :func:`cholesky`, :func:`forward`, :func:`backward` — ``H = L Lᵀ`` and the
   two triangular solves;
+* :func:`householder`, :func:`reflect_columns`, :func:`accumulate_reflector` —
+  one Householder reflector, applied to columns and accumulated into Q (every QR
+  here, the dual active set's included, is built from these three);
 * :func:`least_squares_factor` — the triangular factor R and minimizer of a
   stacked least-squares problem ``min ‖F z − f‖`` by Householder QR, never
   forming ``FᵀF`` (the condition number is not squared);
@@ -109,6 +112,46 @@ def backward(L, b, out):
 
 
 @njit(cache=True, nogil=True)
+def householder(A, k, norm, v):
+    """The reflector ``I − 2vvᵀ/vᵀv`` that maps ``A[k:, k]`` (of 2-norm ``norm``) to ``(α, 0, …)``, ``α = ∓norm``
+    of the sign opposite to ``A[k, k]`` (no cancellation): writes ``v[k:]`` and returns ``vᵀv`` (0: nothing
+    to reflect)."""
+    alpha = -norm if A[k, k] >= 0.0 else norm
+    for i in range(k, A.shape[0]):
+        v[i] = A[i, k]
+    v[k] -= alpha
+    vv = 0.0
+    for i in range(k, A.shape[0]):
+        vv += v[i] * v[i]
+    return vv
+
+
+@njit(cache=True, nogil=True)
+def reflect_columns(A, k, start, v, vv):
+    """``A[k:, j] ← (I − 2vvᵀ/vᵀv) A[k:, j]`` for the columns ``j ≥ start`` (in place)."""
+    for j in range(start, A.shape[1]):
+        s = 0.0
+        for i in range(k, A.shape[0]):
+            s += v[i] * A[i, j]
+        s *= 2.0 / vv
+        for i in range(k, A.shape[0]):
+            A[i, j] -= s * v[i]
+
+
+@njit(cache=True, nogil=True)
+def accumulate_reflector(Q, k, v, vv):
+    """``Q ← Q (I − 2vvᵀ/vᵀv)`` with v nonzero from index k on (in place)."""
+    n = Q.shape[1]
+    for i in range(Q.shape[0]):
+        s = 0.0
+        for j in range(k, n):
+            s += Q[i, j] * v[j]
+        s *= 2.0 / vv
+        for j in range(k, n):
+            Q[i, j] -= s * v[j]
+
+
+@njit(cache=True, nogil=True)
 def least_squares_factor(F, f):
     """Householder QR of a tall ``F`` (p, n), p ≥ n: returns ``(ok, L, z)``.
 
@@ -128,21 +171,9 @@ def least_squares_factor(F, f):
         norm = math.sqrt(norm)
         if not norm > 0.0:
             return False, np.zeros((n, n)), np.zeros(n)
-        alpha = -norm if A[k, k] >= 0.0 else norm
-        for i in range(k, p):
-            v[i] = A[i, k]
-        v[k] -= alpha
-        vv = 0.0
-        for i in range(k, p):
-            vv += v[i] * v[i]
+        vv = householder(A, k, norm, v)
         if vv > 0.0:
-            for j in range(k, n):
-                s = 0.0
-                for i in range(k, p):
-                    s += v[i] * A[i, j]
-                s *= 2.0 / vv
-                for i in range(k, p):
-                    A[i, j] -= s * v[i]
+            reflect_columns(A, k, k, v, vv)
             s = 0.0
             for i in range(k, p):
                 s += v[i] * b[i]
@@ -200,27 +231,9 @@ def nullspace_basis(MZ, Z, threshold):
                 tmp = T[i, k]
                 T[i, k] = T[i, best_j]
                 T[i, best_j] = tmp
-        alpha = -norm if T[k, k] >= 0.0 else norm  # reflector I − 2vvᵀ/vᵀv maps T[k:, k] to (α, 0, …)
-        vv = 0.0
-        for i in range(k, nz):
-            v[i] = T[i, k]
-        v[k] -= alpha
-        for i in range(k, nz):
-            vv += v[i] * v[i]
+        vv = householder(T, k, norm, v)
         if vv > 0.0:
-            for j in range(k, m):
-                s = 0.0
-                for i in range(k, nz):
-                    s += v[i] * T[i, j]
-                s *= 2.0 / vv
-                for i in range(k, nz):
-                    T[i, j] -= s * v[i]
-            for i in range(nz):  # Q ← Q (I − 2vvᵀ/vᵀv)
-                s = 0.0
-                for j in range(k, nz):
-                    s += Q[i, j] * v[j]
-                s *= 2.0 / vv
-                for j in range(k, nz):
-                    Q[i, j] -= s * v[j]
+            reflect_columns(T, k, k, v, vv)
+            accumulate_reflector(Q, k, v, vv)
         rank = k + 1
     return matmul(Z, np.ascontiguousarray(Q[:, rank:])), rank

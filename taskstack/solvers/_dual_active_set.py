@@ -16,7 +16,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .._linalg import backward, cholesky, forward
+from .._linalg import accumulate_reflector, backward, cholesky, forward, householder, reflect_columns
 
 #: Relative size of a Farkas gap ``h_q − Σ r_a h_a`` (against the sum of its terms' magnitudes) below
 #: which it is rounding, not a certificate of infeasibility.
@@ -82,28 +82,10 @@ def _active_qr(G, active, na, Q, R):
         norm = math.sqrt(norm)
         if not norm > 1e-12:
             return False
-        alpha = -norm if A[k, k] >= 0.0 else norm
-        for i in range(k, n):
-            v[i] = A[i, k]
-        v[k] -= alpha
-        vv = 0.0
-        for i in range(k, n):
-            vv += v[i] * v[i]
+        vv = householder(A, k, norm, v)
         if vv > 0.0:
-            for j in range(k, na):
-                s = 0.0
-                for i in range(k, n):
-                    s += v[i] * A[i, j]
-                s *= 2.0 / vv
-                for i in range(k, n):
-                    A[i, j] -= s * v[i]
-            for i in range(n):  # Q ← Q (I − 2vvᵀ/vᵀv)
-                s = 0.0
-                for j in range(k, n):
-                    s += Q[i, j] * v[j]
-                s *= 2.0 / vv
-                for j in range(k, n):
-                    Q[i, j] -= s * v[j]
+            reflect_columns(A, k, k, v, vv)
+            accumulate_reflector(Q, k, v, vv)
     for i in range(na):
         for j in range(na):
             R[i, j] = A[i, j] if j >= i else 0.0
