@@ -114,6 +114,15 @@ def test_an_optimal_level_with_a_wrong_residual_is_counted(index):
     assert stress.kinematic_episode(0, index, patch=fake)["false_optimal_residual"] == 1
 
 
+@pytest.mark.parametrize("index", [1, 10, 19])
+def test_a_level_claiming_a_residual_below_the_reference_is_still_a_false_optimum(index):
+    """The reference counts as stalled (``reference_suboptimal``) only when the stack's *q̈* proves it, not
+    because a report claims less: a report claiming half its residual minus 1 is a false optimum."""
+    fake = lambda out: _levels(out, lambda k, r: r._replace(residual=0.5 * r.residual - 1.0))
+    figures = stress.kinematic_episode(0, index, patch=fake)
+    assert figures["false_optimal_residual"] == 1 and figures["reference_suboptimal"] == 0
+
+
 def test_a_scene_below_the_safety_distance_counts_once_its_reports_claim_feasibility():
     honest = stress.kinematic_episode(0, INFEASIBLE_SCENE)
     assert honest["episodes_with_obstacles"] == 1 and honest["feasible_episodes"] == 0
