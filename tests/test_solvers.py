@@ -193,7 +193,8 @@ def test_recorded_borderline_qp_is_certified():
 @given(st.integers(0, 2**32 - 1), st.integers(1, 25), st.floats(0.0, 12.0))
 def test_condition_estimate_is_a_close_lower_bound_of_the_1_norm_condition_number(seed, n, decades):
     """``condition_estimate`` against numpy's exact ``cond(H, 1)`` on random SPD matrices (random orthogonal basis,
-    eigenvalues spread over up to 12 decades): never above it (it is a lower bound, up to rounding), and within
+    eigenvalues spread over up to 12 decades): never above it (it is a lower bound, up to the rounding of both,
+    relative u·κ), and within
     a factor of 10 of it (Hager–Higham is exact or nearly so in practice); the diagonal ratio it refines can be
     off by orders of magnitude on the same matrices."""
     from taskstack._linalg import cholesky
@@ -208,7 +209,9 @@ def test_condition_estimate_is_a_close_lower_bound_of_the_1_norm_condition_numbe
         return
     exact = np.linalg.cond(L @ L.T, 1)
     estimate = condition_estimate(L)
-    assert estimate <= exact * (1.0 + 1e-6), (estimate, exact)
+    # Both are computed with rounding: an inverse of cond κ is known to a relative u·κ, so "never above" holds
+    # to that (and a margin of 1000).
+    assert estimate <= exact * (1.0 + max(1e-6, 1e3 * np.finfo(float).eps * exact)), (estimate, exact)
     assert estimate >= exact / 10.0, (estimate, exact)
 
 
