@@ -1222,7 +1222,7 @@ def format_summary(summary: dict) -> str:
     row("file descriptors leaked", c["leaked_fds"])
     row("RSS growth (MB) per id", ", ".join(f"{i.split('/')[-1]} {g}" for i, g in c["rss_growth_mb"].items()) or "-")
     bad = {name: n for name, n in summary["failures"].items() if n}
-    lines += ["", "failures: " + (", ".join(f"{name} {n}" for name, n in bad.items()) if bad else "failures: none")]
+    lines += ["", "failures: " + (", ".join(f"{name} {n}" for name, n in bad.items()) if bad else "none")]
     return "\n".join(lines)
 
 
