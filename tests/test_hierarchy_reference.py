@@ -452,6 +452,37 @@ def test_improves_on_detects_a_better_feasible_point_and_nothing_else():
     assert checked >= 10, checked
 
 
+def test_improves_on_in_soft_mode_compares_the_whole_weighted_objective():
+    """Soft mode is one QP (eq. 1.10): over 40 random soft stacks ``improves_on`` is False for the reference's own
+    answer and for the stack's (they agree), and True for the stack's answer against a reference degraded along
+    a direction that moves some task row and keeps the box."""
+    from taskstack.reference import ReferenceSolution, improves_on
+
+    rng = np.random.default_rng(1010)
+    checked = 0
+    for case in range(40):
+        nv = int(rng.integers(3, 9))
+        strict = synthetic_stack(rng, nv)
+        weights = list(10.0 ** rng.uniform(-4, 0, len(strict.levels)))
+        stack = ts.TaskStack(FakeRobot(nv), strict.levels, hard=strict.hard, mode="soft", level_weights=weights)
+        out = stack.solve(None)
+        ref = reference_solve(stack, None)
+        assert not improves_on(stack, None, ref, 0, ref.qdd), f"case {case}"
+        assert not improves_on(stack, None, ref, 0, out.qdd), f"case {case}"
+        M = np.vstack([np.sqrt(w) * t.compute(None).A for w, lvl in zip(weights, stack.levels) for t in lvl.tasks]
+                      or [np.zeros((0, nv))])
+        if not M.shape[0] or not out.ok:
+            continue
+        direction = np.linalg.svd(M)[2][0]  # the direction the weighted task rows see most
+        degraded = ref.qdd + 0.05 * stack.hard[-1].rows.upper[0] * direction * rng.choice([-1.0, 1.0])
+        if not _holds_hard(stack, degraded):
+            continue
+        worse = ReferenceSolution(degraded, ref.residuals, ref.slacks, ref.feasible)
+        assert improves_on(stack, None, worse, 0, out.qdd), f"case {case}"
+        checked += 1
+    assert checked >= 10, checked
+
+
 def _holds_hard(stack, x):
     return all(np.all(rows.C @ x >= rows.lower - 1e-12) and np.all(rows.C @ x <= rows.upper + 1e-12)
                for rows in (term.compute(None) for term in stack.hard))
