@@ -158,11 +158,10 @@ def run_periods(robot, n_scenes, seed, period):
 def test_distance_holds_at_large_control_periods_with_the_period_given(robot):
     """Control periods of 0.05–0.1 s (k_d δt ≥ 1 at the default gains), 10 random scenes per robot, each under
     semi-implicit Euler and under exact integration of constant q̈. With the period given to the avoidance
-    term, every scene with zero slack throughout keeps d ≥ d_s − 5 mm. The continuous-time rows alone do
-    not (the stress run's large-δt failures): in the same scenes at least one feasible scene goes below."""
+    term, every scene with zero slack throughout keeps d ≥ d_s − 5 mm (these scenes approach slowly; the
+    one-period test below is the one that the continuous-time rows alone fail)."""
     seed = 31 if robot.name == "panda" else 32
     with_period = run_periods(robot, 10, seed, period=True)
-    without = run_periods(robot, 10, seed, period=False)
     feasible = [r for r in with_period if r[3]]
     assert len(feasible) >= 8, with_period
     for dt, name, margin, _ in feasible:
