@@ -14,12 +14,14 @@ with the obstacle static or moving across the path. Two simulations:
 
 ``--sim kinematic`` (default): the controller on the kinematic double
 integrator (``taskstack.simulate``, control period ``--dt``, default 10 ms).
-The obstacle is a sphere; every variant has hard joint bounds (docs/design.md#design-joint-bounds)
-and self-collision pairs in the avoidance term (docs/design.md#design-collision), and a posture
-level of its own. A scripted router (``taskstack.policies.scripted.ViaPointRouter``)
-sends the reach task a via point beside the sphere while the straight way is
-blocked. Measured without it (static variants): the avoidance rows alone also
-slide the hand around this sphere, but graze d_s (4.9 cm at closest, against
+The obstacle is a sphere. The stack is the environments' own for this phase
+(``taskstack.envs.stacks.build_stacks``, phase ``avoid>reach>gaze``): the avoidance level holds the
+sphere, the self-collision pairs (docs/design.md#design-collision) and the floor; the posture is a
+regularization inside the last level; the joint bounds are hard (docs/design.md#design-joint-bounds).
+The avoidance term is given the control period (its one-step bound). A scripted router
+(``taskstack.policies.scripted.ViaPointRouter``) sends the reach task a via point beside the sphere
+while the straight way is blocked. Measured without it (static variants): the avoidance rows alone
+also slide the hand around this sphere, but graze d_s (5.00 and 4.96 cm at closest, against
 6.8 cm with the router) — obstacles placed to trap reactive avoidance are the
 panel scenes of the environments, which the PyBullet path runs.
 
@@ -79,10 +81,13 @@ from taskstack.precompile import precompile
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import write_gif  # noqa: E402
 from taskstack.collision import CollisionDistance, Obstacle
+from taskstack.envs.stacks import build_stacks, floor_guard
 
 VARIANTS = ("static_strict", "static_soft", "moving_strict", "moving_soft")
 SAFETY_DISTANCE = 0.05  # m, d_s
 INFLUENCE_DISTANCE = 0.15  # m
+#: The one phase of the kinematic scenes (the environments' ``ReachGazeAvoid`` approach phase).
+PHASE = "avoid>reach>gaze"
 REACH_TOLERANCE = 0.01  # m: reached when the hand is within this of the goal
 GAZE_TOLERANCE_DEG = 1.0
 Q_START = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785])
@@ -143,16 +148,17 @@ def run_variant(name: str, duration: float, dt: float, progress: bool = False) -
     ball = Obstacle.sphere(scene.obstacle_radius, scene.obstacle_at(0.0), linear_velocity=scene.obstacle_velocity,
                            name="ball")
     avoid = CollisionDistance(robot, [ball], self_collision=True, safety_distance=SAFETY_DISTANCE,
-                              influence_distance=INFLUENCE_DISTANCE, name="avoid")
+                              influence_distance=INFLUENCE_DISTANCE, dt=dt, name="avoid")
     # Measures robot–obstacle distances only (self pairs are in `avoid`, not in the metric).
     meter = CollisionDistance(robot, [ball], self_collision=False, safety_distance=SAFETY_DISTANCE,
                               influence_distance=INFLUENCE_DISTANCE, name="meter")
     reach = ts.PositionTask(robot, HAND, scene.goal, kp=10.0, name="reach")
     gaze = ts.GazeTask(robot, scene.inspect, kp=10.0, name="gaze")
     posture = ts.PostureTask(robot, Q_START, kp=1.0, name="posture")
-    levels = [[avoid], [reach], [gaze], [posture]]
-    stack = ts.TaskStack(robot, levels, hard=[ts.JointBounds(robot, dt)], mode=mode,
-                         level_weights=[1.0, 1e-1, 1e-2, 1e-7])
+    # The environments' stack for this phase (taskstack.envs.stacks): avoidance (with the floor) > reach >
+    # gaze, the posture a regularization in the last level; soft mode weights the levels 10⁻ᵏ.
+    stack = build_stacks(robot, [PHASE], {"avoid": avoid, "reach": reach, "gaze": gaze}, posture, floor_guard(robot),
+                         [ts.JointBounds(robot, dt)], mode=mode)[PHASE]
     # The hand's collision capsule is ~5 cm thick: route the hand point that much farther out.
     router = ViaPointRouter(clearance=SAFETY_DISTANCE + 0.08, margin=0.03)
     log_t, log_d, log_e, log_g, log_mode = [], [], [], [], []
