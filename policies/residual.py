@@ -58,7 +58,8 @@ class ResidualScriptedEnv(gym.Wrapper):
 
     Raises:
         ValueError: an env in the joint action mode (the scripted policy does not drive it), a ``scale`` key
-            that names no action block, or an action block without a scale.
+            that names no action block, an action block without a scale, an action space that is not a
+            ``Box``, or (``observe_base``) an observation space without a ``Box`` ``"observation"`` entry.
     """
 
     def __init__(self, env: gym.Env, scale: dict | None = None, observe_base: bool = True,
@@ -74,6 +75,8 @@ class ResidualScriptedEnv(gym.Wrapper):
         if unknown:
             raise ValueError(f"unknown residual scale blocks {unknown}; valid: {', '.join(RESIDUAL_SCALE)}")
         s = dict(RESIDUAL_SCALE, **(scale or {}))
+        if not isinstance(env.action_space, gym.spaces.Box):
+            raise ValueError(f"the residual policy corrects a Box action, the env's action space is {env.action_space}")
         n = env.action_space.shape[0]
         #: Per-entry scale of the correction (unitless, in action units), block by block of the action layout.
         self.scale = np.zeros(n)
@@ -86,13 +89,19 @@ class ResidualScriptedEnv(gym.Wrapper):
             raise ValueError(f"the action layout {layout} does not cover the {n} action entries")
         self.action_space = gym.spaces.Box(-1.0, 1.0, (n,), np.float32)
         if self.observe_base:
-            inner = env.observation_space["observation"]
+            outer = env.observation_space
+            if not isinstance(outer, gym.spaces.Dict):
+                raise ValueError(f"observe_base appends to a Dict observation, the env's observation space is {outer}")
+            inner = outer.spaces.get("observation")
+            if not isinstance(inner, gym.spaces.Box):
+                raise ValueError(f"observe_base appends to the Box 'observation' entry, the env's is {inner}")
             extra = n + len(ScriptedPolicy.MODES) + 1  # scripted action, leg one-hot, fade factor
             low = np.concatenate([inner.low, -np.ones(extra, inner.dtype)])
             high = np.concatenate([inner.high, np.ones(extra, inner.dtype)])
             self.observation_space = gym.spaces.Dict(
-                {**env.observation_space.spaces, "observation": gym.spaces.Box(low, high, dtype=inner.dtype)})
-        self._base = None
+                {**outer.spaces, "observation": gym.spaces.Box(low, high, dtype=inner.dtype)})
+        #: The scripted action of the current observation (set by :meth:`reset`; ``None`` before it).
+        self._base: np.ndarray | None = None
         self._fade = 1.0
 
     def _augment(self, obs: dict) -> dict:
@@ -134,11 +143,15 @@ def make_residual_env(scenario_id: str = "TaskStack/ReachGazeAvoid-v0", observe_
     """``gym.make(scenario_id, **kwargs)`` wrapped in :class:`ResidualScriptedEnv` (registry entry point).
 
     ``observe_base`` and ``fade_radius`` go to the wrapper; every other keyword argument to the TaskStack env."""
-    from taskstack import envs  # noqa: F401  (registers the TaskStack ids)
+    import taskstack.envs  # noqa: F401  (registers the TaskStack ids)
 
     if kwargs.get("action_mode", "references") != "references":
         raise ValueError("the residual policy corrects the scripted one: action_mode must be 'references'")
-    return ResidualScriptedEnv(gym.make(scenario_id, **kwargs).env, observe_base=observe_base,
+    made = gym.make(scenario_id, **kwargs)
+    if not isinstance(made, gym.Wrapper):
+        raise ValueError(f"gym.make({scenario_id!r}) returned an unwrapped env ({made!r}): the residual env "
+                         f"replaces its outer wrapper (the registered TimeLimit)")
+    return ResidualScriptedEnv(made.env, observe_base=observe_base,
                                fade_radius=fade_radius)  # the outer TimeLimit is re-added below
 
 
