@@ -96,8 +96,8 @@ def env_kwargs_from_args(args) -> dict:
 
 
 def make_env(env_id: str, env_kwargs: dict | None = None) -> gym.Env:
-    """``gym.make`` of a (short or full) TaskStack id after ``from taskstack import envs`` (which registers the ids)."""
-    from taskstack import envs  # noqa: F401  (registers the TaskStack/* ids)
+    """``gym.make`` of a (short or full) TaskStack id after ``import taskstack.envs`` (which registers the ids)."""
+    import taskstack.envs  # noqa: F401  (registers the TaskStack/* ids)
 
     return gym.make(resolve_env_id(env_id), **dict(env_kwargs or {}))
 
@@ -148,6 +148,31 @@ def _stat(values, fn) -> float | None:
     return _float(fn(values)) if len(values) else None
 
 
+def _step_dt(env: gym.Env) -> float:
+    """Simulated time (s) of one step of ``env``: its unwrapped env's ``dt`` (a TaskStack env's).
+
+    Raises:
+        ValueError: an env whose unwrapped env has no ``dt``.
+    """
+    dt = getattr(env.unwrapped, "dt", None)
+    if dt is None:
+        raise ValueError(f"{env.unwrapped!r} has no step period dt (s): not a TaskStack env")
+    return float(dt)
+
+
+def _render_frame(env: gym.Env) -> np.ndarray:
+    """The (H, W, 3) uint8 frame of ``env.render()`` in the ``rgb_array`` render mode.
+
+    Raises:
+        RuntimeError: ``render()`` returned something else (``None``, a list of frames).
+    """
+    frame = env.render()
+    if not isinstance(frame, np.ndarray):
+        raise RuntimeError(f"{env.unwrapped!r}.render() in the rgb_array mode returned {type(frame).__name__}, "
+                           f"not an image array")
+    return frame
+
+
 def run_episode(policy, env: gym.Env, seed: int, deterministic: bool = True, on_reset=None):
     """Yield ``(reward, info)`` after every step of one episode of ``policy`` from ``env.reset(seed=seed)``.
 
@@ -184,12 +209,14 @@ def record_episode(policy, env: gym.Env, seed: int, deterministic: bool = True) 
 
     Raises:
         ValueError: an env without ``render_mode="rgb_array"``.
+        RuntimeError: its ``render()`` returned no image array.
     """
     if env.render_mode != "rgb_array":
         raise ValueError(f"record_episode needs an env made with render_mode='rgb_array', not {env.render_mode!r}")
-    frames, info = [], {}
-    for _, step_info in run_episode(policy, env, seed, deterministic, on_reset=lambda: frames.append(env.render())):
-        frames.append(env.render())
+    frames: list[np.ndarray] = []
+    info: dict = {}
+    for _, step_info in run_episode(policy, env, seed, deterministic, on_reset=lambda: frames.append(_render_frame(env))):
+        frames.append(_render_frame(env))
         info = step_info
     return frames, info
 
@@ -250,9 +277,9 @@ def evaluate_policy(policy, env_id: str, n_episodes: int = 50, seed: int = 1000,
         raise ValueError(f"n_episodes must be a positive integer, got {n_episodes!r}")
     env_id = resolve_env_id(env_id)
     own_env = env is None
-    if own_env:
+    if env is None:
         env = make_env(env_id, env_kwargs)
-    dt = float(env.unwrapped.dt)
+    dt = _step_dt(env)
     successes, returns, steps, collisions, final_errors, seeds = [], [], [], [], [], []
     t0 = time.perf_counter()
     episodes = range(int(n_episodes))
