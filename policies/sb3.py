@@ -53,7 +53,7 @@ from stable_baselines3.common.buffers import DictReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback, EvalCallback
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from .evaluation import evaluate_policy, make_env, resolve_env_id
 
@@ -164,7 +164,7 @@ def set_torch_threads(n: int | None = 1) -> None:
 class EnvFactory:
     """Picklable env constructor for (Subproc)VecEnv workers.
 
-    ``from taskstack import envs`` runs inside the worker before ``gym.make``, so the ``TaskStack/*`` ids are
+    ``import taskstack.envs`` runs inside the worker before ``gym.make``, so the ``TaskStack/*`` ids are
     registered in ``forkserver``/``spawn`` processes too. The env is wrapped in a
     ``Monitor`` (episode return/length and ``is_success`` at episode end; a CSV in
     ``monitor_dir`` if given) and its action space seeded ``seed + rank``.
@@ -179,7 +179,7 @@ class EnvFactory:
         self.monitor_dir = None if monitor_dir is None else str(monitor_dir)
 
     def __call__(self) -> gym.Env:
-        from taskstack import envs  # noqa: F401  (registers the ids in this process)
+        import taskstack.envs  # noqa: F401  (registers the ids in this process)
 
         env = gym.make(self.env_id, **self.env_kwargs)
         filename = None
@@ -193,7 +193,7 @@ class EnvFactory:
 
 
 def make_vec_env(env_id: str, n_envs: int = 1, seed: int | None = 0, env_kwargs: dict | None = None,
-                 vec: str = "subproc", monitor_dir: str | None = None, start_method: str = "forkserver"):
+                 vec: str = "subproc", monitor_dir: str | None = None, start_method: str = "forkserver") -> VecEnv:
     """A VecEnv of ``n_envs`` Monitor-wrapped TaskStack envs; env ``k`` is seeded ``seed + k``.
 
     Args:
@@ -211,7 +211,9 @@ def make_vec_env(env_id: str, n_envs: int = 1, seed: int | None = 0, env_kwargs:
         raise ValueError(f"n_envs must be a positive integer, got {n_envs!r}")
     if vec not in ("subproc", "dummy"):
         raise ValueError(f"unknown vec {vec!r}; valid: 'subproc', 'dummy'")
-    fns = [EnvFactory(env_id, env_kwargs, rank=k, seed=seed, monitor_dir=monitor_dir) for k in range(int(n_envs))]
+    fns: list[Callable[[], gym.Env]] = [EnvFactory(env_id, env_kwargs, rank=k, seed=seed, monitor_dir=monitor_dir)
+                                        for k in range(int(n_envs))]
+    venv: VecEnv
     if vec == "subproc" and n_envs > 1:
         venv = SubprocVecEnv(fns, start_method=start_method)
     else:
@@ -334,7 +336,10 @@ class _EvaluationHook(BaseCallback):
 
     def _on_step(self) -> bool:
         parent = self.parent
-        successes = getattr(parent, "evaluations_successes", [])
+        if not isinstance(parent, EvalCallback):
+            raise RuntimeError(f"_EvaluationHook runs as the callback_after_eval of an EvalCallback, its parent is "
+                               f"{parent!r}")
+        successes = parent.evaluations_successes
         rate = float(np.mean(successes[-1])) if successes else None
         self.fn(EvaluationPoint(int(self.num_timesteps), rate, float(parent.last_mean_reward),
                                 float(parent.best_mean_reward)))
@@ -400,7 +405,7 @@ def train(algo: str, env_id: str, total_timesteps: int, *, n_envs: int = 1, seed
     try:
         model = _algo_class(algo)(env=env, seed=seed, verbose=verbose, **params)
         model.set_logger(configure(str(out), list(log_formats)))
-        callbacks = []
+        callbacks: list[BaseCallback] = []
         if eval_freq > 0:
             eval_env = make_vec_env(env_id, 1, eval_seed, env_kwargs, vec="dummy")
             hook = None if on_evaluation is None else _EvaluationHook(on_evaluation)
