@@ -34,7 +34,10 @@ import shutil
 import time
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Callable, NamedTuple, Sequence
+from typing import TYPE_CHECKING, Any, Callable, NamedTuple, Sequence
+
+if TYPE_CHECKING:  # Ray is imported where a sweep runs (a heavy import)
+    from ray.tune import ResultGrid
 
 #: The held-out scenes of the sweep's table: episode ``i`` is ``reset(seed=HELD_OUT_SEEDS[i])``.
 #: Disjoint from every trainer's seeds (training ``seed + rank``, trainer evaluation ``seed + 10_000 …``
@@ -215,6 +218,15 @@ def _read_json(path: Path) -> dict | None:
         return None
 
 
+def _read_json_list(path: Path) -> list[dict[str, Any]] | None:
+    """The rows of a JSON list file (``baselines.json``), or ``None`` if missing, unreadable or not a list."""
+    try:
+        rows = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return rows if isinstance(rows, list) else None
+
+
 def _write_json(path: Path, data: dict) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
@@ -384,7 +396,9 @@ def run_sweep(trials: Sequence[Trial], settings: SweepSettings, sweep_dir: str |
     todo = [s for s in specs if states[s["name"]] != "done"]
     skipped = [s["name"] for s in specs if states[s["name"]] == "done"]
     t0, started = time.perf_counter(), datetime.now(timezone.utc).isoformat(timespec="seconds")
-    ran, failed, unfinished = [], [], []
+    ran: list[str] = []
+    failed: list[str] = []
+    unfinished: list[str] = []
     if todo:
         own_ray = not ray.is_initialized()
         if own_ray:
@@ -411,7 +425,7 @@ def run_sweep(trials: Sequence[Trial], settings: SweepSettings, sweep_dir: str |
         finally:
             if own_ray:
                 ray.shutdown()
-        errors = {r.config["trial"] for r in results if r.error is not None}
+        errors = _failed_trials(results)
         for spec in todo:  # the folders, not Ray's statuses, say what is finished (also after a Ctrl-C)
             if trial_state(spec) == "done":
                 ran.append(spec["name"])
@@ -425,6 +439,23 @@ def run_sweep(trials: Sequence[Trial], settings: SweepSettings, sweep_dir: str |
                            "cpus_per_trial": cpus_per_trial, "max_concurrent": max_concurrent,
                            "settings": settings._asdict()})
     return outcome
+
+
+def _failed_trials(results: ResultGrid) -> set[str]:
+    """Names of the trials of a Ray Tune ``ResultGrid`` that ended with an error.
+
+    Raises:
+        RuntimeError: a failed result without its config (its trial name).
+    """
+    failed: set[str] = set()
+    for i in range(len(results)):  # a ResultGrid is indexed, not iterable (no __iter__)
+        result = results[i]
+        if result.error is None:
+            continue
+        if result.config is None:
+            raise RuntimeError(f"Ray Tune result {i} failed ({result.error!r}) but has no config: no trial name")
+        failed.add(str(result.config["trial"]))
+    return failed
 
 
 def sweep_status(sweep_dir: str | os.PathLike) -> list[TrialStatus]:
@@ -505,7 +536,7 @@ def aggregate_sweep(out_dir: str | os.PathLike, sweep_dir: str | os.PathLike | N
     (seed, episodes), = scenes
     reward_type = reports[0]["heldout"]["env_kwargs"].get("reward_type", "dense")
     base_path = out / "baselines.json"
-    baselines = _read_json(base_path) if base_path.is_file() else None
+    baselines = _read_json_list(base_path) if base_path.is_file() else None
     if sweep_dir is not None or not baselines or {(b["seed"], b["n_episodes"]) for b in baselines} != scenes:
         baselines = evaluate_baselines(SWEEP_ENV, episodes, seed, reward_type)
         base_path.write_text(json.dumps(baselines, indent=2, allow_nan=False) + "\n")
