@@ -121,7 +121,7 @@ from gymnasium import spaces
 import taskstack as ts
 from taskstack import TorqueLimits
 from taskstack.collision import CollisionDistance, Obstacle
-from taskstack.robots import KNOWN_ROBOTS
+from taskstack.robots import KNOWN_ROBOTS, robot_setup
 from taskstack.solvers import check_solver
 
 from .scenes import ENV_ROBOTS, SCENARIOS, SceneSample, panel_size, sample_scene
@@ -206,9 +206,10 @@ def _check_count(name: str, value) -> int:
     """
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise TypeError(f"{name} must be a positive integer, got {value!r}")
-    if not (math.isfinite(value) and int(value) == value and value >= 1):
+    x = float(value)
+    if not (math.isfinite(x) and x.is_integer() and x >= 1):
         raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    return int(value)
+    return int(value) if isinstance(value, numbers.Integral) else int(x)  # an Integral exactly, a float once whole
 
 
 def _check_render_size(render_size) -> tuple[int, int]:
@@ -312,7 +313,7 @@ class TaskStackEnv(gym.Env):
         self.solver = solver
         self.scenario = SCENARIOS[scenario]
         #: The robot's setup record (home posture, camera, workspace, scene scale) and its tool frame.
-        self.setup = KNOWN_ROBOTS[robot].setup
+        self.setup = robot_setup(robot)
         self.hand = KNOWN_ROBOTS[robot].end_frame
         self.robot_name = robot
         self.mode = mode
@@ -335,6 +336,8 @@ class TaskStackEnv(gym.Env):
         self.q0 = self.robot.configuration(self.setup.home)
         self._hand_id = self.robot.frame_id(self.hand)
         self.start = self.robot.update(self.q0).frame(self._hand_id).position.copy()
+        #: What the execution steps: the switching controller (references mode) or the joint PD (joint mode).
+        self._controller: ts.SwitchingController | JointTargetController
         self._build_controller(blend_time, physics_dt)
         self.world = PyBulletWorld(self.robot, render_mode=render_mode, time_step=physics_dt)
         self.execution = TrackedExecution(self._controller, self.world, self.control_dt, control=control)
@@ -425,6 +428,18 @@ class TaskStackEnv(gym.Env):
         n_act = max(block.stop for block in self.action_layout.values())
         self.action_space = spaces.Box(-1.0, 1.0, (n_act,), np.float32)
 
+    def _joint_controller(self) -> JointTargetController:
+        """The joint PD of the joint action mode (a RuntimeError in the references mode: a bug of the caller)."""
+        if not isinstance(self._controller, JointTargetController):
+            raise RuntimeError(f"the {self.action_mode!r} action mode has no joint target controller")
+        return self._controller
+
+    def _switching(self) -> ts.SwitchingController:
+        """The switching controller of the references action mode (a RuntimeError in the joint mode)."""
+        if self.switching is None:
+            raise RuntimeError(f"the {self.action_mode!r} action mode has no switching controller")
+        return self.switching
+
     @property
     def phase(self) -> str:
         """Active phase (priority ordering); ``"joint"`` in the joint action mode."""
@@ -458,7 +473,7 @@ class TaskStackEnv(gym.Env):
         self._collision = self._collision or self._floor_collision
         min_d = np.inf
         if self.panel is not None:
-            min_d = float(self.meter.distance(kin))
+            min_d = self._panel_distance(kin)
             parts += [self.panel.position, self.panel.linear_velocity, self._panel_half_extents, [min(min_d, 1.0)]]
             self._collision = self._collision or min_d <= 0.0
         if len(self.phases) > 1:
@@ -479,6 +494,12 @@ class TaskStackEnv(gym.Env):
                 "joint_speed_ratio_max": self._excess.speed_ratio,
                 "joint_position_excess_rad": self._excess.position_excess_rad}
         return obs, info
+
+    def _panel_distance(self, kin) -> float:
+        """Smallest robot–panel distance (m) at the kinematics ``kin`` (the avoid scenarios' meter)."""
+        if self.meter is None:
+            raise RuntimeError(f"the {self.scenario.name!r} scenario has no panel distance meter")
+        return float(self.meter.distance(kin))
 
     # ----------------------------------------------------------------- reward
     def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
@@ -531,8 +552,11 @@ class TaskStackEnv(gym.Env):
         self._last_slack = {}
         self._move_obstacles(0.0)
         if self.panel is not None:
+            rotation = self.scene.panel_rotation
+            if rotation is None:
+                raise RuntimeError(f"the {self.scenario.name!r} scene sampler drew a panel scene without a rotation")
             # Half extents along the world axes (the panels are axis-aligned: |R| h is exact).
-            self._panel_half_extents = np.abs(self.scene.panel_rotation).dot(0.5 * self.panel_size)
+            self._panel_half_extents = np.abs(rotation).dot(0.5 * self.panel_size)
             self.world.sync_obstacles([self.panel])
         self.execution.reset(self.q0)
         self._excess = self.execution.last_excess
@@ -541,7 +565,7 @@ class TaskStackEnv(gym.Env):
         if self.switching is not None:
             self.switching.reset()
         else:
-            self._controller.set_target(self.q0)
+            self._joint_controller().set_target(self.q0)
         self.reach.set_target(self.start)
         self.world.set_point_marker("goal", self.scene.goal, rgba=(0.2, 0.8, 0.3, 0.9))
         if self.gaze is not None:
@@ -558,7 +582,7 @@ class TaskStackEnv(gym.Env):
                 return scene
             self.scene = scene
             self._move_obstacles(0.0)
-            if self.meter.distance(self.robot.update(self.q0)) >= START_CLEARANCE:
+            if self._panel_distance(self.robot.update(self.q0)) >= START_CLEARANCE:
                 return scene
         raise RuntimeError(f"no {self.scenario.name} scene with {START_CLEARANCE} m start clearance in 100 draws "
                            f"for robot {self.robot_name!r}: its setup does not fit the scene geometry")
@@ -567,12 +591,13 @@ class TaskStackEnv(gym.Env):
         layout = self.action_layout
         if self.action_mode == "joint":
             lo, hi = self._joint_lower, self._joint_upper
+            joints = self._joint_controller()
             step = JOINT_STEP * action[layout["joint_step"]]
             if self.robot.nq == self.robot.nv:
-                target = self._controller.target + step
+                target = joints.target + step
             else:  # continuous joints: the step moves along their unit circle
-                target = pin.integrate(self.robot.model, self._controller.target, step)
-            self._controller.set_target(np.clip(target, lo, hi))
+                target = pin.integrate(self.robot.model, joints.target, step)
+            joints.set_target(np.clip(target, lo, hi))
             return
         reference = action[layout["reference"]]
         if self.reference == "goal_offset":
@@ -580,11 +605,15 @@ class TaskStackEnv(gym.Env):
         else:
             self.reach.set_target(self.low + 0.5 * (reference + 1.0) * (self.high - self.low))
         if "gaze_offset" in layout:
+            if self.gaze is None:
+                raise RuntimeError(f"the action layout has a gaze_offset block but the {self.scenario.name!r} "
+                                   f"scenario has no gaze task")
             self.gaze.set_gaze_target(self.scene.inspect + GAZE_OFFSET * action[layout["gaze_offset"]])
         if "phase_scores" in layout:
+            switching = self._switching()
             best = self.phases[int(np.argmax(action[layout["phase_scores"]]))]
-            if best != self.switching.phase:
-                self.switching.command(best)
+            if best != switching.phase:
+                switching.command(best)
 
     def step(self, action):
         """One high-level decision: set references/switches, run ``control_steps`` control steps.
