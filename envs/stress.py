@@ -283,6 +283,8 @@ def _robot_context(name: str) -> _RobotContext:
     if ctx is not None:
         return ctx
     robot = ts.load_robot(name)
+    if robot.end_frame is None:
+        raise ts.UnknownRobotError(name, ts.KNOWN_ROBOTS, hint="stress robots (arms with a default end frame)")
     model = robot.model
     frames = [robot.end_frame]
     for f in model.frames:
@@ -337,10 +339,16 @@ class _MovingTarget:
         return p, v, acc
 
 
+#: What a controller step returns: a TaskStack's output, or a SwitchingController's (its active phase's inside).
+_Output = ts.StackOutput | ts.SwitchOutput
+#: A test hook of :func:`kinematic_episode`: ``patch(output) -> output`` before the output is checked.
+_OutputPatch = Callable[[_Output], _Output]
+
+
 class _Episode(NamedTuple):
     """One kinematic episode, ready to run."""
 
-    controller: object  # TaskStack or SwitchingController
+    controller: ts.TaskStack | ts.SwitchingController
     stacks: list  # the TaskStacks (one, or the switching phases)
     q0: np.ndarray
     v0: np.ndarray
@@ -365,7 +373,7 @@ def _target_point(ctx: _RobotContext, frame: str, kind: str, rng) -> np.ndarray:
     return ctx.shoulder + radius * direction
 
 
-def _make_task(ctx: _RobotContext, kind: str, target_kind: str, name: str, rng, updates: list):
+def _make_task(ctx: _RobotContext, kind: str, target_kind: str, name: str, rng, updates: list) -> ts.Task:
     """A task of ``kind`` with a target of ``target_kind``; moving targets append their update to ``updates``."""
     robot = ctx.robot
     kp = _log_uniform(rng, 1.0, 1e4)
@@ -378,58 +386,63 @@ def _make_task(ctx: _RobotContext, kind: str, target_kind: str, name: str, rng, 
             lo, hi = robot.lower_position_limit[bounded], robot.upper_position_limit[bounded]
             beyond = rng.uniform(0.5, 2.0, bounded.size) if target_kind == "far" else np.zeros(bounded.size)
             q_ref[bounded] = np.where(rng.random(bounded.size) < 0.5, lo - beyond, hi + beyond)
-        task = ts.PostureTask(robot, q_ref, kp=kp, weight=weight, name=name)
+        posture = ts.PostureTask(robot, q_ref, kp=kp, weight=weight, name=name)
         if target_kind == "moving":
             amplitude, omega = rng.uniform(0.2, 1.0, robot.nv), rng.uniform(1.0, 6.0)
             base = q_ref.copy()
 
-            def move(t, task=task, base=base):
+            def move_posture(t, task=posture, base=base):
                 s, c = math.sin(omega * t), math.cos(omega * t)
                 q = pin.integrate(robot.model, base, amplitude * s)
                 task.set_target(q, amplitude * omega * c, -amplitude * omega * omega * s)
-            updates.append(move)
-        return task
+            updates.append(move_posture)
+        return posture
     if kind == "gaze":
         camera = ts.DEFAULT_CAMERAS[robot.name]
         point = _target_point(ctx, camera.frame, "inside" if target_kind == "moving" else target_kind, rng)
-        task = ts.GazeTask(robot, point + [0.0, 0.0, 0.3 if target_kind == "inside" else 0.0], kp=kp, weight=weight,
+        gaze = ts.GazeTask(robot, point + [0.0, 0.0, 0.3 if target_kind == "inside" else 0.0], kp=kp, weight=weight,
                            name=name)
         if target_kind == "moving":
-            path = _MovingTarget(rng, task.target)
+            path = _MovingTarget(rng, gaze.target)
 
-            def move(t, task=task, path=path):
+            def move_gaze(t, task=gaze, path=path):
                 p, v, _ = path.state(t)
                 task.set_gaze_target(p, v)
-            updates.append(move)
-        return task
+            updates.append(move_gaze)
+        return gaze
     if kind == "orientation":
-        task = ts.OrientationTask(robot, frame, _random_rotation(rng), length=rng.uniform(0.05, 0.2), kp=kp,
-                                  weight=weight, name=name)
+        orientation = ts.OrientationTask(robot, frame, _random_rotation(rng), length=rng.uniform(0.05, 0.2), kp=kp,
+                                         weight=weight, name=name)
         if target_kind == "moving":
             R0, omega = _random_rotation(rng), rng.uniform(-6.0, 6.0, 3)
 
-            def move(t, task=task, R0=R0, omega=omega):
+            def move_orientation(t, task=orientation, R0=R0, omega=omega):
                 task.set_target(pin.exp3(omega * t) @ R0, angular_velocity=omega)
-            updates.append(move)
-        return task
+            updates.append(move_orientation)
+        return orientation
     point = _target_point(ctx, frame, "inside" if target_kind == "moving" else target_kind, rng)
     if kind == "position":
-        task = ts.PositionTask(robot, frame, point, point=rng.uniform(-0.05, 0.05, 3), kp=kp, weight=weight, name=name)
-    else:
-        task = ts.PoseTask(robot, frame, pin.SE3(_random_rotation(rng), point), length=rng.uniform(0.05, 0.2), kp=kp,
-                           weight=weight, name=name)
+        position = ts.PositionTask(robot, frame, point, point=rng.uniform(-0.05, 0.05, 3), kp=kp, weight=weight,
+                                   name=name)
+        if target_kind == "moving":
+            path = _MovingTarget(rng, point)
+
+            def move_position(t, task=position, path=path):
+                p, v, a = path.state(t)
+                task.set_target(p, v, a)
+            updates.append(move_position)
+        return position
+    pose = ts.PoseTask(robot, frame, pin.SE3(_random_rotation(rng), point), length=rng.uniform(0.05, 0.2), kp=kp,
+                       weight=weight, name=name)
     if target_kind == "moving":
         path = _MovingTarget(rng, point)
-        rotation = task.target.rotation.copy() if kind == "pose" else None
+        rotation = pose.target.rotation.copy()
 
-        def move(t, task=task, path=path, rotation=rotation):
+        def move_pose(t, task=pose, path=path, rotation=rotation):
             p, v, a = path.state(t)
-            if rotation is None:
-                task.set_target(p, v, a)
-            else:
-                task.set_target(pin.SE3(rotation, p), linear_velocity=v, linear_acceleration=a)
-        updates.append(move)
-    return task
+            task.set_target(pin.SE3(rotation, p), linear_velocity=v, linear_acceleration=a)
+        updates.append(move_pose)
+    return pose
 
 
 def _start_state(ctx: _RobotContext, kind: str, bounds: ts.JointBounds, rng) -> tuple[np.ndarray, np.ndarray]:
@@ -470,9 +483,11 @@ def _start_state(ctx: _RobotContext, kind: str, bounds: ts.JointBounds, rng) -> 
     return q, v
 
 
-def _obstacles(ctx: _RobotContext, rng, frame_position: np.ndarray, target: np.ndarray | None) -> tuple[list, list]:
-    """1–3 obstacles near the segment from the frame to its target (or around the frame)."""
-    obstacles, kinds = [], []
+def _obstacles(ctx: _RobotContext, rng, frame_position: np.ndarray,
+               target: np.ndarray | None) -> tuple[list[ts.Obstacle], list[str]]:
+    """1–3 obstacles near the segment from the frame to its target (or around the frame), and their shape kinds."""
+    obstacles: list[ts.Obstacle] = []
+    kinds: list[str] = []
     for k in range(int(rng.integers(1, 4))):
         kind = SHAPE_KINDS[int(rng.integers(len(SHAPE_KINDS)))]
         end = frame_position if target is None else target
@@ -508,12 +523,15 @@ def _draw_kinematic(seed: int, index: int, robots: Sequence[str]) -> _Episode:
     start_kind = START_KINDS[int(rng.integers(len(START_KINDS)))]
     q0, v0 = _start_state(ctx, start_kind, bounds, rng)
     kinds = [k for k in TASK_KINDS if k != "gaze" or robot.name in ts.DEFAULT_CAMERAS]
-    updates: list = []
-    tasks, task_kinds, target_kinds, task_weights = [], [], [], []
+    updates: list[Callable[[float], None]] = []
+    tasks: list[ts.Task] = []
+    task_kinds: list[str] = []
+    target_kinds: list[str] = []
+    task_weights: list[float] = []
     n_levels = int(rng.integers(1, 5))
-    grouping = []
+    grouping: list[list[int]] = []
     for _level in range(n_levels):
-        group = []
+        group: list[int] = []
         for _ in range(int(rng.integers(1, 3))):
             kind = kinds[int(rng.integers(len(kinds)))]
             target_kind = TARGET_KINDS[int(rng.integers(len(TARGET_KINDS)))]
@@ -536,10 +554,13 @@ def _draw_kinematic(seed: int, index: int, robots: Sequence[str]) -> _Episode:
         grouping.append([0])
     for u in updates:
         u(0.0)
-    avoid, obstacles, shape_kinds, self_collision = None, [], [], False
+    avoid: ts.CollisionDistance | None = None
+    obstacles: list[ts.Obstacle] = []
+    shape_kinds: list[str] = []
+    self_collision = False
     kin = robot.update(q0, v0)
     if rng.random() < 0.6:
-        end = kin.frame(robot.frame_id(robot.end_frame)).position.copy()
+        end = kin.frame(robot.frame_id(ctx.frames[0])).position.copy()  # the end frame
         first = tasks[grouping[0][0]]
         target = getattr(first, "_ref_pos", None)
         target = None if target is None or getattr(first, "relative", np.ones(1, bool)).all() else target[0].copy()
@@ -676,7 +697,7 @@ def _reference_check(figures, stack, out, kin, desc, step) -> None:
 
 
 def kinematic_episode(seed: int, index: int, robots: Sequence[str] = tuple(ts.KNOWN_ROBOTS), *,
-                      max_steps: int | None = None, patch: Callable | None = None) -> dict:
+                      max_steps: int | None = None, patch: _OutputPatch | None = None) -> dict:
     """Run kinematic episode ``index`` of root ``seed`` (module docstring) and return its figures.
 
     Args:
@@ -721,14 +742,31 @@ def _cover(figures: dict, desc: dict) -> None:
         _count(cov, "phase_modes", mode)
 
 
-def _run_kinematic(figures: dict, ep: _Episode, patch, rng) -> None:
+def _solved_stack(controller: ts.TaskStack | ts.SwitchingController,
+                  out: _Output) -> tuple[ts.TaskStack, ts.StackOutput]:
+    """The stack that solved the step ``out`` of ``controller``, and its output (a switching output carries its
+    active phase's).
+
+    Raises:
+        TypeError: an output of the other kind of controller (a bug of the episode or of a patch).
+    """
+    if isinstance(out, ts.SwitchOutput):
+        if not isinstance(controller, ts.SwitchingController):
+            raise TypeError(f"a SwitchOutput from a {type(controller).__name__}, not a SwitchingController")
+        return controller.phases[out.phase], out.stack
+    if not isinstance(controller, ts.TaskStack):
+        raise TypeError(f"a StackOutput from a {type(controller).__name__}, not a TaskStack")
+    return controller, out
+
+
+def _run_kinematic(figures: dict, ep: _Episode, patch: _OutputPatch | None, rng) -> None:
     robot = ep.controller.robot
     model = robot.model
     desc = ep.description
     q, v = ep.q0.copy(), ep.v0.copy()
     reference_step = int(rng.integers(ep.steps))
     avoid = ep.avoid
-    pair_kind = []
+    pair_kind = np.empty(0, dtype=str)  # per avoidance pair: its obstacle's shape kind, or "self"
     if avoid is not None:
         figures["episodes_with_obstacles"] += 1
         kind_of = {o.name: o.shape.kind for o in ep.obstacles}
@@ -757,8 +795,7 @@ def _run_kinematic(figures: dict, ep: _Episode, patch, rng) -> None:
             _example(figures, "non_finite", dict(desc, step=step))
             break
         kin = robot.kinematics
-        stack_out = getattr(out, "stack", out)  # a switching output carries its active phase's StackOutput
-        stack = ep.controller.phases[out.phase] if hasattr(out, "phase") else ep.controller
+        stack, stack_out = _solved_stack(ep.controller, out)
         if out.status is not ts.SolveStatus.OPTIMAL:
             _count(figures, "step_statuses", out.status.value)
         for report in stack_out.levels:
@@ -780,8 +817,9 @@ def _run_kinematic(figures: dict, ep: _Episode, patch, rng) -> None:
             d = avoid.distances(kin) - avoid.safety_distance
             for kind in set(pair_kind.tolist()):
                 margins[kind] = min(margins.get(kind, math.inf), float(d[pair_kind == kind].min()))
-            report = next((r for r in stack_out.levels if r.name == "avoid"), None)
-            if report is None or report.status is not ts.SolveStatus.OPTIMAL or not report.feasible:
+            avoid_report = next((r for r in stack_out.levels if r.name == "avoid"), None)
+            if (avoid_report is None or avoid_report.status is not ts.SolveStatus.OPTIMAL
+                    or not avoid_report.feasible):
                 feasible = False
             elif _row_excess(stack_out.inequalities[avoid.name], qdd) > ROW_TOLERANCE:
                 feasible = False
@@ -1000,24 +1038,24 @@ def _check_env_step(figures: dict, obs, reward, info, desc: dict) -> None:
         _example(figures, "limit_violations", dict(desc, position_excess_rad=excess))
 
 
-def _env_units(seed: int, env_ids: Mapping[str, Sequence[str]], n: int, max_steps: int | None) -> list[tuple]:
+def _env_units(seed: int, env_ids: Mapping[str, Sequence[str]], n: int, max_steps: int | None) -> list[_EnvUnit]:
     """Work units: per id, its ``n`` episodes split by combination, ``ENV_UNIT`` at a time (fixed by the config).
 
     Episode ``e`` of an id with C combinations runs combination ``e mod C`` with pattern
     ``(e + ⌊e / lcm(C, P)⌋) mod P`` (P patterns): the first ``max(C, P)`` episodes meet every combination and
     every pattern, the first ``lcm(C, P)·⌈P / gcd(C, P)⌉`` every pair.
     """
-    units = []
+    units: list[_EnvUnit] = []
     P = len(PATTERNS)
     for j, (env_id, modes) in enumerate(env_ids.items()):
         combos = _env_combos(modes)
         C = len(combos)
-        by_combo: dict[tuple, list[tuple[int, str]]] = {c: [] for c in combos}
+        by_combo: dict[tuple[str, str, str], list[tuple[int, str]]] = {c: [] for c in combos}
         for e in range(n):
             by_combo[combos[e % C]].append((e, PATTERNS[(e + e // math.lcm(C, P)) % P]))
         for combo, episodes in by_combo.items():
             for k in range(0, len(episodes), ENV_UNIT):
-                units.append(("env", seed, j, env_id, combo, tuple(episodes[k:k + ENV_UNIT]), max_steps))
+                units.append(_EnvUnit(seed, j, env_id, combo, tuple(episodes[k:k + ENV_UNIT]), max_steps))
     return units
 
 
@@ -1049,7 +1087,10 @@ def _cycles_unit(seed: int, id_index: int, env_id: str, cycles: int) -> dict:
         rng = np.random.default_rng([seed, 3, id_index, k])
         env = gym.make(env_id, robot=robots[k % len(robots)])
         try:
-            client = env.unwrapped.world.client
+            world = getattr(env.unwrapped, "world", None)  # a TaskStackEnv's PyBulletWorld
+            if world is None:
+                raise TypeError(f"{env_id} is not a TaskStack env: its unwrapped env has no PyBullet world")
+            client = world.client
             clients.append(client)
             env.reset(seed=int(rng.integers(2**31)))
             env.step(rng.uniform(-1.0, 1.0, env.action_space.shape).astype(np.float32))
@@ -1085,24 +1126,67 @@ def _cycles_unit(seed: int, id_index: int, env_id: str, cycles: int) -> dict:
 
 
 # =========================================================================== the run
-def _run_unit(unit: tuple) -> tuple[str, int, dict]:
-    kind = unit[0]
-    if kind == "kin":
-        _, seed, start, stop, robots, max_steps = unit
-        return kind, stop - start, _kinematic_unit(seed, start, stop, robots, max_steps)
-    if kind == "env":
-        _, seed, j, env_id, combo, episodes, max_steps = unit
-        return kind, len(episodes), _env_unit(seed, j, env_id, combo, episodes, max_steps)
-    _, seed, j, env_id, cycles = unit
-    return kind, cycles, _cycles_unit(seed, j, env_id, cycles)
+class _KinematicUnit(NamedTuple):
+    """Kinematic episodes ``start … stop − 1`` of the run with root ``seed``."""
+
+    seed: int
+    start: int
+    stop: int
+    robots: tuple[str, ...]
+    max_steps: int | None
 
 
-def _units(config: StressConfig, env_ids: Mapping[str, Sequence[str]]) -> list[tuple]:
-    units = [("kin", config.seed, s, min(s + KINEMATIC_UNIT, config.episodes), tuple(config.robots),
-              config.kinematic_steps) for s in range(0, config.episodes, KINEMATIC_UNIT)]
+class _EnvUnit(NamedTuple):
+    """Env episodes of id number ``id_index`` in one (robot, action mode, stack mode) combination."""
+
+    seed: int
+    id_index: int
+    env_id: str
+    combo: tuple[str, str, str]
+    episodes: tuple[tuple[int, str], ...]  # (episode index within the id, pattern)
+    max_steps: int | None
+
+
+class _CyclesUnit(NamedTuple):
+    """The make/close cycles of id number ``id_index`` (after one warm-up cycle)."""
+
+    seed: int
+    id_index: int
+    env_id: str
+    cycles: int
+
+
+#: One independent piece of a run (a worker process runs it, :func:`_run_unit`).
+_Unit = _KinematicUnit | _EnvUnit | _CyclesUnit
+
+
+def _unit_size(unit: _Unit) -> int:
+    """Progress ticks of ``unit``: its episodes, or its cycles plus the warm-up one."""
+    if isinstance(unit, _KinematicUnit):
+        return unit.stop - unit.start
+    if isinstance(unit, _EnvUnit):
+        return len(unit.episodes)
+    return unit.cycles + 1
+
+
+def _run_unit(unit: _Unit) -> tuple[str, int, dict]:
+    """``(part, episodes or cycles, figures)`` of ``unit``; ``part`` is ``"kin"``, ``"env"`` or ``"cycles"``."""
+    if isinstance(unit, _KinematicUnit):
+        return "kin", unit.stop - unit.start, _kinematic_unit(unit.seed, unit.start, unit.stop, unit.robots,
+                                                               unit.max_steps)
+    if isinstance(unit, _EnvUnit):
+        return "env", len(unit.episodes), _env_unit(unit.seed, unit.id_index, unit.env_id, unit.combo, unit.episodes,
+                                                    unit.max_steps)
+    return "cycles", unit.cycles, _cycles_unit(unit.seed, unit.id_index, unit.env_id, unit.cycles)
+
+
+def _units(config: StressConfig, env_ids: Mapping[str, Sequence[str]]) -> list[_Unit]:
+    units: list[_Unit] = [_KinematicUnit(config.seed, s, min(s + KINEMATIC_UNIT, config.episodes),
+                                         tuple(config.robots), config.kinematic_steps)
+                          for s in range(0, config.episodes, KINEMATIC_UNIT)]
     units += _env_units(config.seed, env_ids, config.env_episodes, config.env_steps)
     if config.cycles:
-        units += [("cycles", config.seed, j, env_id, config.cycles) for j, env_id in enumerate(env_ids)]
+        units += [_CyclesUnit(config.seed, j, env_id, config.cycles) for j, env_id in enumerate(env_ids)]
     return units
 
 
@@ -1115,7 +1199,7 @@ def run(config: StressConfig = StressConfig(), *, progress: bool = False) -> dic
     """
     env_ids = dict(config.env_ids) if config.env_ids is not None else default_env_ids()
     units = _units(config, env_ids)
-    total = sum(u[3] - u[2] if u[0] == "kin" else (len(u[5]) if u[0] == "env" else u[4] + 1) for u in units)
+    total = sum(_unit_size(u) for u in units)
     parts = {"kin": _empty_kinematic(), "env": _empty_env(), "cycles": _empty_cycles()}
     start = time.perf_counter()
     bar = None
