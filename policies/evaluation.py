@@ -215,8 +215,12 @@ def record_episode(policy, env: gym.Env, seed: int, deterministic: bool = True) 
         raise ValueError(f"record_episode needs an env made with render_mode='rgb_array', not {env.render_mode!r}")
     frames: list[np.ndarray] = []
     info: dict = {}
-    for _, step_info in run_episode(policy, env, seed, deterministic, on_reset=lambda: frames.append(_render_frame(env))):
+
+    def grab() -> None:  # the reset frame, then one per step
         frames.append(_render_frame(env))
+
+    for _, step_info in run_episode(policy, env, seed, deterministic, on_reset=grab):
+        grab()
         info = step_info
     return frames, info
 
