@@ -115,10 +115,10 @@ class SweepSettings(NamedTuple):
         torch_threads: ``torch.set_num_threads`` of each trial.
     """
 
-    budget: int = 50_000
+    budget: int = 20_000  # the README's grid (19 trials) in about 2 hours on a 2-core machine
     eval_freq: int = 5_000
     n_eval_episodes: int = 20
-    checkpoint_freq: int = 25_000
+    checkpoint_freq: int = 10_000  # two checkpoints per trial at the default budget
     heldout_seed: int = HELD_OUT_SEEDS.start
     heldout_episodes: int = len(HELD_OUT_SEEDS)
     reward_type: str = "dense"

@@ -17,7 +17,7 @@ Subcommands (library: :mod:`taskstack.policies.sweep`, :mod:`taskstack.policies.
 
 Examples::
 
-    # the README's table: 5 configurations, 5/5/3/3/3 seeds, 50k env steps each (resumable)
+    # the README's table: 5 configurations, 5/5/3/3/3 seeds, 20k env steps each (resumable)
     python scripts/sweep.py run --sweep-dir runs/sweep --aggregate-out docs/sweep
     python scripts/sweep.py status --sweep-dir runs/sweep          # from another shell, any time
     # the same sweep on a Ray cluster (sweep folder on shared storage)
