@@ -246,7 +246,9 @@ def reference_solve(stack, kin: Kinematics, *, solvers=REFERENCE_SOLVERS) -> Ref
     return ReferenceSolution(x, residuals, slacks, feasible)
 
 
-def _soft(stack, levels, hard_G, hard_h, solvers) -> ReferenceSolution:
+def _soft_rows(stack, levels):
+    """Eq. (1.10)'s one QP: the weighted task rows ``√w_k M_k`` and targets, the inequality rows of the levels
+    with ``w_k > 0`` with each row's slack weight, and the scale μ."""
     nv = stack.nv
     Ms = [np.sqrt(w) * M for w, (M, _, _, _) in zip(stack.level_weights, levels)]
     rs = [np.sqrt(w) * r for w, (_, r, _, _) in zip(stack.level_weights, levels)]
@@ -255,7 +257,18 @@ def _soft(stack, levels, hard_G, hard_h, solvers) -> ReferenceSolution:
     G = np.vstack([g for _, g, _ in kept]) if kept else np.zeros((0, nv))
     h = np.concatenate([hh for _, _, hh in kept]) if kept else np.zeros(0)
     weights = np.concatenate([np.full(g.shape[0], w) for w, g, _ in kept]) if kept else np.zeros(0)
-    mu = _scale(M, G)
+    return M, r, G, h, weights, _scale(M, G)
+
+
+def _soft_objective(M, r, G, h, weights, eps, mu, x) -> float:
+    """Eq. (1.10)'s objective ``½‖M x − r‖² + ½ Σ w_i s_i² + ½εμ²‖x‖²`` with ``s = max(G x − h, 0)``."""
+    s = np.maximum(G @ x - h, 0.0) if G.shape[0] else np.zeros(0)
+    return float(0.5 * np.sum((M @ x - r) ** 2) + 0.5 * weights @ (s * s) + 0.5 * eps * mu**2 * x @ x)
+
+
+def _soft(stack, levels, hard_G, hard_h, solvers) -> ReferenceSolution:
+    nv = stack.nv
+    M, r, G, h, weights, mu = _soft_rows(stack, levels)
     ms = G.shape[0]
     n = nv + ms
     P = np.zeros((n, n))
@@ -323,14 +336,9 @@ def improves_on(stack, kin: Kinematics, ref: ReferenceSolution, k: int, qdd: np.
     if not (_holds(C, x, hi, tol, 1.0) and _holds(C, x, lo, tol, -1.0)):
         return False
     if stack.mode == "soft":
-        def total(y):
-            return sum(w * _objective(M, r, G, h, 0.0, 1.0, y)
-                       for w, (M, r, G, h) in zip(stack.level_weights, levels))
-        mu = _scale(np.vstack([np.sqrt(w) * M for w, (M, _, _, _) in zip(stack.level_weights, levels)]),
-                    np.vstack([G for _, _, G, _ in levels]))
-        f_x = total(x) + 0.5 * stack.epsilon * mu**2 * x @ x
-        f_ref = total(ref.qdd) + 0.5 * stack.epsilon * mu**2 * ref.qdd @ ref.qdd
-        return f_x < f_ref - tol * (abs(f_ref) + 1.0)
+        M, r, G, h, weights, mu = _soft_rows(stack, levels)
+        f_ref = _soft_objective(M, r, G, h, weights, stack.epsilon, mu, ref.qdd)
+        return _soft_objective(M, r, G, h, weights, stack.epsilon, mu, x) < f_ref - tol * (abs(f_ref) + 1.0)
     for M, _, G, h in levels[:k]:
         target = M @ ref.qdd
         if not (_holds(M, x, target, tol, 1.0) and _holds(M, x, target, tol, -1.0)):

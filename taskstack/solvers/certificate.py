@@ -68,7 +68,12 @@ def dual_tolerance(L):
         return TOLERANCE
     if not small > 0.0:
         return DUAL_TOLERANCE_CAP
-    kappa = (big / small) ** 2
+    return _tolerance_of((big / small) ** 2)
+
+
+@njit(cache=True, nogil=True)
+def _tolerance_of(kappa):
+    """``min(1e-6, max(1e-9, 100 u κ))``: the dual tolerance of a QP whose cond(H) is at least κ."""
     return min(DUAL_TOLERANCE_CAP, max(TOLERANCE, 100.0 * _UNIT_ROUNDOFF * kappa))
 
 
@@ -143,8 +148,7 @@ def dual_holds(L, stationarity, complementarity):
     tol = dual_tolerance(L)
     if (stationarity <= tol and complementarity <= tol) or tol >= DUAL_TOLERANCE_CAP or L.shape[0] == 0:
         return stationarity <= tol and complementarity <= tol, tol
-    kappa = condition_estimate(L)
-    tol = min(DUAL_TOLERANCE_CAP, max(tol, 100.0 * _UNIT_ROUNDOFF * kappa))
+    tol = max(tol, _tolerance_of(condition_estimate(L)))
     return stationarity <= tol and complementarity <= tol, tol
 
 
