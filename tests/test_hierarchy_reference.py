@@ -453,30 +453,49 @@ def test_improves_on_detects_a_better_feasible_point_and_nothing_else():
 
 
 def test_improves_on_in_soft_mode_compares_the_whole_weighted_objective():
-    """Soft mode is one QP (eq. 1.10): over 40 random soft stacks ``improves_on`` is False for the reference's own
-    answer and for the stack's (they agree), and True for the stack's answer against a reference degraded along
-    a direction that moves some task row and keeps the box."""
+    """Soft mode is one QP (eq. 1.10): over 80 random soft stacks ``improves_on`` is False for the reference's own
+    answer and for the stack's (they agree), and True for the stack's answer against a reference degraded in
+    the box along a direction level 1's rows do not see but the lower levels' do: only the whole weighted
+    objective, not level 1's alone, tells the degraded point is worse."""
     from taskstack.reference import ReferenceSolution, improves_on
 
     rng = np.random.default_rng(1010)
     checked = 0
-    for case in range(40):
+    for case in range(80):
         nv = int(rng.integers(3, 9))
         strict = synthetic_stack(rng, nv)
-        weights = list(10.0 ** rng.uniform(-4, 0, len(strict.levels)))
+        weights = list(10.0 ** rng.uniform(-2, 0, len(strict.levels)))  # lower levels that weigh in the total
         stack = ts.TaskStack(FakeRobot(nv), strict.levels, hard=strict.hard, mode="soft", level_weights=weights)
         out = stack.solve(None)
         ref = reference_solve(stack, None)
         assert not improves_on(stack, None, ref, 0, ref.qdd), f"case {case}"
         assert not improves_on(stack, None, ref, 0, out.qdd), f"case {case}"
-        M = np.vstack([np.sqrt(w) * t.compute(None).A for w, lvl in zip(weights, stack.levels) for t in lvl.tasks]
-                      or [np.zeros((0, nv))])
-        if not M.shape[0] or not out.ok:
+        def rows_of(lvl):
+            return np.vstack([t.compute(None).A for t in lvl.tasks] + [i.compute(None).C for i in lvl.inequalities]
+                             + [np.zeros((0, nv))])
+
+        first = rows_of(stack.levels[0])
+        _, S, Vt = np.linalg.svd(first) if first.shape[0] else (None, np.zeros(0), np.eye(nv))
+        free = Vt[int(np.sum(S > 1e-9 * max(S.max(initial=0.0), 1.0))):].T  # what level 1 does not see
+        below = np.vstack([np.sqrt(w) * t.compute(None).A for w, lvl in zip(weights[1:], stack.levels[1:])
+                           for t in lvl.tasks] + [np.zeros((0, nv))])
+        if not free.shape[1] or not below.shape[0] or np.linalg.norm(below @ free) < 1e-3 or not out.ok:
             continue
-        direction = np.linalg.svd(M)[2][0]  # the direction the weighted task rows see most
+        direction = free @ np.linalg.svd(below @ free)[2][0]
         degraded = ref.qdd + 0.05 * stack.hard[-1].rows.upper[0] * direction * rng.choice([-1.0, 1.0])
         if not _holds_hard(stack, degraded):
             continue
+        def total(y):  # eq. (1.10) by hand, without its ε term
+            f = 0.0
+            for w, lvl in zip(weights, stack.levels):
+                f += sum(0.5 * w * np.sum((t.compute(None).A @ y - t.compute(None).b) ** 2) for t in lvl.tasks)
+                for i in lvl.inequalities:
+                    rows = i.compute(None)
+                    f += 0.5 * w * np.sum(np.maximum(rows.C @ y - rows.upper, 0.0) ** 2)
+            return f
+
+        if total(degraded) - total(ref.qdd) <= 1e-5 * (abs(total(ref.qdd)) + 1.0):
+            continue  # the degradation is lost in the objective's size: nothing to detect
         worse = ReferenceSolution(degraded, ref.residuals, ref.slacks, ref.feasible)
         assert improves_on(stack, None, worse, 0, out.qdd), f"case {case}"
         checked += 1
