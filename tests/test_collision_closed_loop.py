@@ -137,9 +137,9 @@ def test_distance_holds_in_feasible_scenes(robot):
         assert margin >= -0.005, (robot.name, kind, moving, margin)
 
 
-def run_periods(robot, n_scenes, seed, period):
-    """Scenes at control periods 0.05–0.1 s, each run with semi-implicit Euler and with a zero-order hold:
-    list of (dt, integrator, margin m, feasible). ``period``: pass the period to the avoidance term."""
+def run_periods(robot, n_scenes, seed):
+    """Scenes at control periods 0.05–0.1 s, the period given to the avoidance term, each run with semi-implicit
+    Euler and with a zero-order hold: list of (dt, integrator, margin m, feasible)."""
     rng = np.random.default_rng(seed)
     results = []
     while len(results) < 2 * n_scenes:
@@ -148,7 +148,7 @@ def run_periods(robot, n_scenes, seed, period):
         state = rng.bit_generator.state
         for name, integrate in (("euler", ts.integrate), ("hold", hold)):
             rng.bit_generator.state = state  # the same scene for both integrators
-            scene = make_scene(robot, rng, kind, moving, dt=dt, period=dt if period else None)
+            scene = make_scene(robot, rng, kind, moving, dt=dt, period=dt)
             if scene is None:
                 break
             results.append((dt, name, *run_scene(robot, *scene, int(np.ceil(1.5 / dt)), dt=dt, integrate=integrate)))
@@ -161,7 +161,7 @@ def test_distance_holds_at_large_control_periods_with_the_period_given(robot):
     term, every scene with zero slack throughout keeps d ≥ d_s − 5 mm (these scenes approach slowly; the
     one-period test below is the one that the continuous-time rows alone fail)."""
     seed = 31 if robot.name == "panda" else 32
-    with_period = run_periods(robot, 10, seed, period=True)
+    with_period = run_periods(robot, 10, seed)
     feasible = [r for r in with_period if r[3]]
     assert len(feasible) >= 8, with_period
     for dt, name, margin, _ in feasible:
