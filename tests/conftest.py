@@ -27,11 +27,21 @@ SPREAD_FILES = {"test_envs.py", "test_policies_sb3.py", "test_collision.py", "te
                 "test_shipped_models.py", "test_env_limits.py", "test_collision_second_order.py"}
 
 
+#: Files with the longest tests or groups (module fixtures that train, sweep or stress), longest first. The suite
+#: runs them first, so that the two workers end together (longest-processing-time-first scheduling); with
+#: collection order, the tiny Ray sweep (a 45 s fixture) started last and ran alone at the end.
+LONG_FIRST = ("test_sweep.py", "test_stress.py", "test_shipped_models.py", "test_policies_sb3.py",
+              "test_demo_priorities.py", "test_reproduce_thesis.py", "test_demo_reach_gaze_avoid.py")
+
+
 def pytest_collection_modifyitems(config, items):
-    """Group the tests of each file not in :data:`SPREAD_FILES` (``--dist loadgroup``)."""
+    """Group the tests of each file not in :data:`SPREAD_FILES` (``--dist loadgroup``) and put the files of
+    :data:`LONG_FIRST` first (``--no-loadscope-reorder`` keeps this order; xdist would sort by test count)."""
     for item in items:
         if item.path.name not in SPREAD_FILES:
             item.add_marker(pytest.mark.xdist_group(item.path.stem))
+    rank = {name: k for k, name in enumerate(LONG_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(LONG_FIRST)))  # stable: file order otherwise
 
 
 @pytest.fixture(scope="session", autouse=True)
