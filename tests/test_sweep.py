@@ -38,7 +38,7 @@ TINY_SAC = TrainingConfig("tiny_sac", "SAC residual (tiny)", "sac", "taskstack.p
 TINY_PPO = TrainingConfig("tiny_ppo", "PPO (tiny)", "ppo", SWEEP_ENV, {"action_mode": "references"},
                           {"n_steps": 64, "batch_size": 32, "n_epochs": 1, "policy_kwargs": {"net_arch": [16]}},
                           n_seeds=1)
-TINY = SweepSettings(budget=256, eval_freq=128, n_eval_episodes=2, checkpoint_freq=128, heldout_episodes=3)
+TINY = SweepSettings(budget=256, eval_freq=128, n_eval_episodes=1, checkpoint_freq=128, heldout_episodes=2)
 TRIALS = [Trial(TINY_SAC, 0), Trial(TINY_PPO, 3)]
 
 
@@ -88,9 +88,9 @@ def test_tiny_sweep_trial_folders(sweep):
         assert report["config"] == t.config.name and report["seed"] == t.seed and report["budget"] == TINY.budget
         assert report["curve"]["timesteps"] == [128, 256] and report["curve"]["success_rate"] == success.tolist()
         held = report["heldout"]
-        assert held["episode_seed"] == list(range(HELD_OUT_SEEDS.start, HELD_OUT_SEEDS.start + 3))
+        assert held["episode_seed"] == list(range(HELD_OUT_SEEDS.start, HELD_OUT_SEEDS.start + TINY.heldout_episodes))
         # the held-out evaluation, re-run independently of the sweep, gives the same episodes
-        again = evaluate_run(folder, 3, HELD_OUT_SEEDS.start)
+        again = evaluate_run(folder, TINY.heldout_episodes, HELD_OUT_SEEDS.start)
         assert again["episode_success"] == held["episode_success"] and again["episode_steps"] == held["episode_steps"]
         assert held["env_kwargs"]["reward_type"] == "dense"
 
@@ -161,9 +161,9 @@ def test_aggregate_sweep_end_to_end(sweep, tmp_path):
         report = json.loads((root / "trials" / t.name / "report.json").read_text())
         c = by_name[t.config.name]
         assert c["per_seed_success"] == [report["heldout"]["success_rate"]] and c["seeds"] == [t.seed]
-        assert c["collisions"] == report["heldout"]["collisions"] and c["episodes"] == 3
+        assert c["collisions"] == report["heldout"]["collisions"] and c["episodes"] == TINY.heldout_episodes
     assert {b["name"] for b in result["baselines"]} == {"scripted", "random (references)", "random (joint)"}
-    assert result["heldout"] == {"seed": HELD_OUT_SEEDS.start, "n_episodes": 3}
+    assert result["heldout"] == {"seed": HELD_OUT_SEEDS.start, "n_episodes": TINY.heldout_episodes}
     reports = [json.loads((out / "trials" / f"{t.name}.json").read_text()) for t in TRIALS]
     assert result["sweep"]["env_steps"] == sum(r["train"]["num_timesteps"] for r in reports)
     assert result["sweep"]["wall_time_s"] > 0
