@@ -71,7 +71,9 @@ locks, three generic QP solvers) at the same kinematics, right after the stack's
 **Env episodes.** Every given id (default: :data:`taskstack.envs.ENV_IDS`; the script adds the residual
 ids of :mod:`taskstack.policies.residual`) × robot with an env setup × action mode (``references``,
 ``joint`` where the id has it) × stack mode (``strict``, ``soft``) × action pattern
-(:data:`PATTERNS`): ``random`` (uniform in [−1, 1]), ``plus`` (all +1), ``minus`` (all −1),
+(:data:`PATTERNS`; with ``env_combos="pairwise"``, a short run's knob, each id takes every robot × action
+mode once, its stack mode alternating, so that each id still meets every pair of robot, action mode and
+stack mode where it has two action modes): ``random`` (uniform in [−1, 1]), ``plus`` (all +1), ``minus`` (all −1),
 ``alternating`` (all +1, then all −1, ...) and ``switch`` (the switch scores name a new phase every
 step, the rest random; without switch scores — ``Reach-v0``, the joint mode — random signs every step).
 Episode ``e`` of id ``j`` uses ``reset(seed)`` and actions from ``default_rng([seed, 1, j, e])``;
@@ -140,6 +142,8 @@ POSITION_EXCESS_LIMIT = 2e-3
 RSS_GROWTH_LIMIT_MB = 200.0
 #: Examples kept per failure kind (with what reproduces them).
 MAX_EXAMPLES = 5
+#: Ways an id's env episodes cycle through (robot, action mode, stack mode) (:class:`StressConfig`).
+ENV_COMBOS = ("all", "pairwise")
 #: Work-unit sizes: kinematic episodes and env episodes per unit (a unit makes its env once).
 KINEMATIC_UNIT = 25
 ENV_UNIT = 50
@@ -159,6 +163,9 @@ class StressConfig:
         kinematic_steps: Largest number of control steps per kinematic episode (default: as drawn, 20–200; a
             short run's knob: the episodes are the same, cut short).
         env_steps: Largest number of env steps per env episode (default: until it ends; a short run's knob).
+        env_combos: ``"all"`` (default): an id's episodes cycle through every robot × action mode × stack mode;
+            ``"pairwise"``: through every robot × action mode, the stack mode alternating (half the envs
+            to make; every pair of the three still met; a short run's knob, module docstring).
         jobs: Worker processes (1: in this process).
     """
 
@@ -170,6 +177,7 @@ class StressConfig:
     env_ids: Mapping[str, tuple[str, ...]] | None = None
     kinematic_steps: int | None = None
     env_steps: int | None = None
+    env_combos: str = "all"
     jobs: int = 1
 
     def __post_init__(self):
@@ -181,6 +189,8 @@ class StressConfig:
             value = getattr(self, name)
             if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
                 raise ValueError(f"{name} must be None or an integer >= 1, got {value!r}")
+        if self.env_combos not in ENV_COMBOS:
+            raise ValueError(f"env_combos must be one of {ENV_COMBOS}, got {self.env_combos!r}")
         if isinstance(self.jobs, bool) or not isinstance(self.jobs, int) or self.jobs < 1:
             raise ValueError(f"jobs must be an integer >= 1, got {self.jobs!r}")
         unknown = [r for r in self.robots if r not in ts.KNOWN_ROBOTS]
@@ -927,8 +937,15 @@ def env_robots() -> tuple[str, ...]:
     return tuple(ENV_ROBOTS)
 
 
-def _env_combos(action_modes: Sequence[str]) -> list[tuple[str, str, str]]:
-    return [(robot, action, mode) for robot in env_robots() for action in action_modes for mode in ("strict", "soft")]
+def _env_combos(action_modes: Sequence[str], design: str = "all") -> list[tuple[str, str, str]]:
+    """An id's (robot, action mode, stack mode) combinations: the full product, or (``"pairwise"``) every
+    robot × action mode with the stack mode ``(robot index + action index) mod 2``. With two action modes
+    the pairwise list meets every (robot, stack mode) and (action mode, stack mode) pair too."""
+    modes = ("strict", "soft")
+    if design == "pairwise":
+        return [(robot, action, modes[(i + a) % 2]) for i, robot in enumerate(env_robots())
+                for a, action in enumerate(action_modes)]
+    return [(robot, action, mode) for robot in env_robots() for action in action_modes for mode in modes]
 
 
 def _env_unit(seed: int, id_index: int, env_id: str, combo: tuple[str, str, str],
@@ -1047,7 +1064,8 @@ def _check_env_step(figures: dict, obs, reward, info, desc: dict) -> None:
         _example(figures, "limit_violations", dict(desc, position_excess_rad=excess))
 
 
-def _env_units(seed: int, env_ids: Mapping[str, Sequence[str]], n: int, max_steps: int | None) -> list[_EnvUnit]:
+def _env_units(seed: int, env_ids: Mapping[str, Sequence[str]], n: int, max_steps: int | None,
+               design: str = "all") -> list[_EnvUnit]:
     """Work units: per id, its ``n`` episodes split by combination, ``ENV_UNIT`` at a time (fixed by the config).
 
     Episode ``e`` of an id with C combinations runs combination ``e mod C`` with pattern
@@ -1057,7 +1075,7 @@ def _env_units(seed: int, env_ids: Mapping[str, Sequence[str]], n: int, max_step
     units: list[_EnvUnit] = []
     P = len(PATTERNS)
     for j, (env_id, modes) in enumerate(env_ids.items()):
-        combos = _env_combos(modes)
+        combos = _env_combos(modes, design)
         C = len(combos)
         by_combo: dict[tuple[str, str, str], list[tuple[int, str]]] = {c: [] for c in combos}
         for e in range(n):
@@ -1193,7 +1211,7 @@ def _units(config: StressConfig, env_ids: Mapping[str, Sequence[str]]) -> list[_
     units: list[_Unit] = [_KinematicUnit(config.seed, s, min(s + KINEMATIC_UNIT, config.episodes),
                                          tuple(config.robots), config.kinematic_steps)
                           for s in range(0, config.episodes, KINEMATIC_UNIT)]
-    units += _env_units(config.seed, env_ids, config.env_episodes, config.env_steps)
+    units += _env_units(config.seed, env_ids, config.env_episodes, config.env_steps, config.env_combos)
     if config.cycles:
         units += [_CyclesUnit(config.seed, j, env_id, config.cycles) for j, env_id in enumerate(env_ids)]
     return units
@@ -1237,7 +1255,8 @@ def run(config: StressConfig = StressConfig(), *, progress: bool = False) -> dic
     summary = {"config": {"seed": config.seed, "episodes": config.episodes, "env_episodes": config.env_episodes,
                           "cycles": config.cycles, "kinematic_steps": config.kinematic_steps,
                           "env_steps": config.env_steps, "robots": list(config.robots),
-                          "env_ids": {k: list(v) for k, v in env_ids.items()}, "jobs": config.jobs},
+                          "env_ids": {k: list(v) for k, v in env_ids.items()}, "env_combos": config.env_combos,
+                          "jobs": config.jobs},
                "kinematic": parts["kin"], "env": parts["env"], "cycles": parts["cycles"],
                "wall_time_s": round(time.perf_counter() - start, 1)}
     summary["failures"] = failures(summary)

@@ -37,6 +37,10 @@ def main(argv=None) -> int:
                         help="at most this many control steps per kinematic episode (default: as drawn, 20-200)")
     parser.add_argument("--env-steps", type=int, default=None,
                         help="at most this many env steps per env episode (default: until it ends)")
+    parser.add_argument("--env-combos", choices=("all", "pairwise"), default="all",
+                        help="an id's env episodes cycle through every robot x action mode x stack mode (all, the "
+                             "default) or every robot x action mode with alternating stack modes (pairwise: half "
+                             "the envs to make, a short run's knob)")
     parser.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
     parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
     add_document_arguments(parser, "JSON summary")
@@ -52,7 +56,8 @@ def main(argv=None) -> int:
     try:
         config = stress.StressConfig(seed=args.seed, episodes=args.episodes, env_episodes=args.env_episodes,
                                      cycles=args.cycles, kinematic_steps=args.kinematic_steps,
-                                     env_steps=args.env_steps, env_ids=env_ids, jobs=args.jobs)
+                                     env_steps=args.env_steps, env_combos=args.env_combos, env_ids=env_ids,
+                                     jobs=args.jobs)
     except ValueError as exc:
         parser.error(str(exc))
     if args.json:

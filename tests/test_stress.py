@@ -2,8 +2,9 @@
 detector must fire on an injected fault (a detector that cannot fire is a check that cannot fail).
 
 The short version: 27 kinematic episodes (every robot × strict, soft, switching), env episodes of at most 4 steps
-(every id, the residual ones included, with each of its robots, action modes and stack modes, and every action
-pattern), 1 make/close cycle per id. The full run's figures are in the README (``python scripts/stress.py``).
+(every id, the residual ones included, with each of its robots and action modes, the stack modes in a pairwise
+design — every pair of robot, action mode and stack mode per id — and every action pattern), 1 make/close cycle
+per id. The full run's figures are in the README (``python scripts/stress.py``).
 """
 
 from __future__ import annotations
@@ -19,9 +20,10 @@ from taskstack.envs import stress
 from taskstack.policies.residual import RESIDUAL_IDS
 
 ENV_IDS = {**stress.default_env_ids(), **{env_id: ("references",) for env_id in RESIDUAL_IDS}}
-#: Env episodes per id: enough for every (robot, action mode, stack mode) of an id and every pattern.
-ENV_EPISODES = max(len(stress.PATTERNS), 4 * len(stress.env_robots()))
-SHORT = stress.StressConfig(seed=0, episodes=27, env_episodes=ENV_EPISODES, env_steps=4, cycles=1, env_ids=ENV_IDS)
+#: Env episodes per id: enough for every pairwise (robot, action mode, stack mode) of an id and every pattern.
+ENV_EPISODES = max(len(stress.PATTERNS), 2 * len(stress.env_robots()))
+SHORT = stress.StressConfig(seed=0, episodes=27, env_episodes=ENV_EPISODES, env_steps=4, cycles=1, env_ids=ENV_IDS,
+                            env_combos="pairwise")
 #: A kinematic episode of seed 0 on the UR5 (soft stack) whose capsule obstacle, pushed by the tasks, comes
 #: 4 cm inside d_s while its avoidance level reports slack: an infeasible scene.
 INFEASIBLE_SCENE = 37
@@ -59,6 +61,23 @@ def test_the_short_run_covers_every_robot_mode_shape_id_and_pattern(summary):
     assert set(env_cov["modes"]) == {"strict", "soft"}
     assert e["control_steps"] > 0 and set(e["margin_m"]["panel"]) >= {"feasible", "no_avoidance"}
     assert c["cycles"] == SHORT.cycles * len(ENV_IDS) and set(c["rss_growth_mb"]) == set(ENV_IDS)
+
+
+@pytest.mark.parametrize("actions", [("references", "joint"), ("references",)])
+def test_the_pairwise_design_meets_every_pair_and_the_full_one_every_triple(actions):
+    robots, modes = stress.env_robots(), ("strict", "soft")
+    full = stress._env_combos(actions, "all")
+    assert sorted(full) == sorted((r, a, m) for r in robots for a in actions for m in modes)
+    pairwise = stress._env_combos(actions, "pairwise")
+    assert len(pairwise) == len(set(pairwise)) == len(robots) * len(actions) and set(pairwise) <= set(full)
+    assert {(r, a) for r, a, _ in pairwise} == {(r, a) for r in robots for a in actions}
+    if len(actions) == 2:  # an id with both action modes meets every robot and every action mode in both stack modes
+        assert {(r, m) for r, _, m in pairwise} == {(r, m) for r in robots for m in modes}
+        assert {(a, m) for _, a, m in pairwise} == {(a, m) for a in actions for m in modes}
+    else:
+        assert {m for *_, m in pairwise} == set(modes)
+    with pytest.raises(ValueError, match="env_combos"):
+        stress.StressConfig(env_combos="triples")
 
 
 def test_the_figures_are_the_sum_of_independent_episodes_whatever_the_processes():
