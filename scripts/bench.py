@@ -16,6 +16,9 @@ Cases:
     panda_soft3               the same terms in soft mode (level weights 1, 1e-3, 1e-6).
     panda_collision           Panda, strict: collision avoidance (5 obstacles near the arm, all
                               self-collision pairs) > pose (3 task points) > posture, joint bounds hard.
+    panda_collision_one_row   the same with ``witness_gap=0``: one row per pair in range (the default
+                              also gives a pair's other local witnesses within 3 cm rows of their own,
+                              about twice the rows here); the problem size of engines without them.
 
 ``--compare`` also times pink (velocity-level differential IK on Pinocchio, its
 QP solved by daqp through qpsolvers), in the same process, interleaved with
@@ -213,7 +216,7 @@ def _panda_three_levels(mode: str) -> Callable[[str], TaskStackLoop]:
     return build
 
 
-def _panda_collision(solver: str) -> TaskStackLoop:
+def _panda_collision(solver: str, witness_gap: float | None = None) -> TaskStackLoop:
     from taskstack.collision import CollisionDistance, Obstacle
 
     robot, q0, frame, _ = _panda_start()
@@ -227,7 +230,8 @@ def _panda_collision(solver: str) -> TaskStackLoop:
         Obstacle.capsule(0.04, 0.3, pin.SE3(np.eye(3), elbow + np.array([0.15, -0.1, 0.1]))),
         Obstacle.sphere(0.1, np.array([0.0, 0.0, 1.3])),
     ]
-    avoid = CollisionDistance(robot, obstacles, self_collision=True)
+    gap = {} if witness_gap is None else {"witness_gap": witness_gap}
+    avoid = CollisionDistance(robot, obstacles, self_collision=True, **gap)
     target = pin.SE3(hand.rotation, hand.position + np.array([0.1, 0.25, -0.05]))
     pose = ts.PoseTask(robot, frame, target, length=POSE_LENGTH, kp=POSE_KP)
     posture = ts.PostureTask(robot, q0, kp=POSTURE_KP)
@@ -291,6 +295,9 @@ CASES: dict[str, Case] = {
                         "pink_panda_pose_posture_limits", False),
     "panda_collision": Case("Panda, strict: avoidance (5 obstacles, all self pairs) > pose > posture",
                             _panda_collision, "pink_panda_pose_posture_limits", False),
+    "panda_collision_one_row": Case("the same, one row per pair (witness_gap=0)",
+                                    lambda solver: _panda_collision(solver, witness_gap=0.0),
+                                    "pink_panda_pose_posture_limits", False),
 }
 
 
