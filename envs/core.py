@@ -230,16 +230,6 @@ def _check_render_size(render_size) -> tuple[int, int]:
     return int(width), int(height)
 
 
-def _bounded_coordinates(robot) -> np.ndarray:
-    """Mask of the configuration coordinates of 1-DoF joints (bool, shape (nq,)); a continuous joint's
-    (cos θ, sin θ) pair is False."""
-    mask = np.zeros(robot.nq, dtype=bool)
-    for joint in robot.model.joints[1:]:
-        if joint.nq == joint.nv:
-            mask[joint.idx_q : joint.idx_q + joint.nq] = True
-    return mask
-
-
 def _check_choice(name: str, value, choices) -> None:
     if value not in choices:
         raise ValueError(f"unknown {name} {value!r}; valid: {', '.join(map(repr, choices))}")
@@ -388,7 +378,7 @@ class TaskStackEnv(gym.Env):
         if self.action_mode == "joint":
             # Targets stay 0.05 rad inside the URDF limits: the PD's overshoot must not reach them (a continuous
             # joint's (cos, sin) coordinates have no limits).
-            bounded = _bounded_coordinates(robot)
+            bounded = robot.bounded_coordinates()
             self._joint_lower = np.where(bounded, robot.lower_position_limit + 0.05, -np.inf)
             self._joint_upper = np.where(bounded, robot.upper_position_limit - 0.05, np.inf)
             self._controller = JointTargetController(robot, self.q0, bounds=self.joint_bounds)

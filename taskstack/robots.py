@@ -425,6 +425,15 @@ class RobotModel:
                                             f"nv={joint.nv}) has no joint angle")
         return angles
 
+    def bounded_coordinates(self) -> np.ndarray:
+        """Mask (bool, shape (nq,)) of the configuration coordinates of 1-DoF joints, the ones the URDF position
+        limits bound; a continuous joint's ``(cos θ, sin θ)`` pair is False (it has no position limits)."""
+        mask = np.zeros(self.nq, dtype=bool)
+        for joint in self.model.joints[1:]:
+            if joint.nq == joint.nv:
+                mask[joint.idx_q : joint.idx_q + joint.nq] = True
+        return mask
+
     def check_configuration(self, q, v=None) -> tuple[np.ndarray, np.ndarray]:
         """Validate (q, v) shapes and finiteness; return them as float arrays (v defaults to zeros)."""
         q = as_vector("q", q, self.nq)
