@@ -9,6 +9,18 @@ PyBullet joint indices; locked joints (the Panda's fingers) are held at
 their lock positions. PyBullet's default velocity motors are disabled on
 the controlled joints so that torques act alone.
 
+Joint coordinates: the world takes and returns the controlled joints' state in
+taskstack's (pinocchio's) coordinates, ``q`` of shape (nq,) and ``v`` of shape
+(nv,), in model order. A 1-DoF joint (revolute: rad, prismatic: m) is the same
+number in both. A continuous joint (URDF ``continuous``; pinocchio's
+unit-circle joint, 2 coordinates and 1 velocity) is one revolute joint without
+limits in PyBullet, whose joint state is an angle θ (rad, unbounded: it counts
+whole turns); its ``q`` pair is ``(cos θ, sin θ)`` and its velocity θ̇ (rad/s)
+is the same in both. The conversions are :meth:`taskstack.robots.RobotModel.angles`
+and :meth:`~taskstack.robots.RobotModel.configuration`. Robots whose joints are
+all 1-DoF take a path without conversion (q is PyBullet's joint state itself).
+Other joint kinds (spherical, planar, free) are rejected.
+
 Obstacles of a :mod:`taskstack.collision` scene are mirrored as bodies
 (collision-free markers: the QP avoids them, the physics does not need to
 push back), and :meth:`PyBulletWorld.sync_obstacles` copies their poses.
@@ -72,16 +84,22 @@ class PyBulletWorld:
 
     Raises:
         InvalidParameterError: unknown render mode, a controlled joint PyBullet does not list,
-            or a robot whose joints are not all 1-DoF.
+            or a controlled joint that is neither 1-DoF nor continuous (module docstring).
     """
 
     def __init__(self, robot: RobotModel, *, render_mode: str | None = None, time_step: float = 1e-3,
                  gravity=(0.0, 0.0, -9.81), floor: bool = True):
         if render_mode not in RENDER_MODES:
             raise InvalidParameterError(f"unknown render_mode {render_mode!r}; valid: {RENDER_MODES}")
-        if robot.model.nq != robot.model.nv:
-            raise InvalidParameterError(f"robot {robot.name!r} has nq={robot.nq} != nv={robot.nv}; "
-                                        "only 1-DoF joints are mapped to PyBullet")
+        unsupported = [f"{name} ({joint.shortname()}: nq={joint.nq}, nv={joint.nv})"
+                       for name, joint in zip(robot.joint_names, robot.model.joints[1:])
+                       if (joint.nq, joint.nv) not in ((1, 1), (2, 1))]
+        if unsupported:
+            raise InvalidParameterError(f"robot {robot.name!r}: the joints {unsupported} have no PyBullet joint state; "
+                                        "only 1-DoF joints (nq = nv = 1) and continuous joints (nq = 2, nv = 1) "
+                                        "are mapped to PyBullet")
+        #: Velocity indices of the continuous joints (empty: every q coordinate is PyBullet's joint state itself).
+        self._continuous = np.array([joint.idx_v for joint in robot.model.joints[1:] if joint.nq == 2], dtype=int)
         if render_mode == "human" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
             # PyBullet's GUI client calls exit() when it cannot reach a display: fail clearly instead.
             raise InvalidParameterError('render_mode="human" needs a display (DISPLAY is not set); '
@@ -153,18 +171,41 @@ class PyBulletWorld:
 
     # ------------------------------------------------------------------ state
     def reset(self, q, v=None) -> None:
-        """Set the controlled joints to (q, v) (rad, rad/s) and the locked ones to their lock positions, at rest."""
+        """Put the controlled joints at (q, v) and the locked ones at their lock positions, at rest.
+
+        Args:
+            q: Configuration, shape (nq,) (module docstring: rad or m per 1-DoF joint, ``(cos θ, sin θ)`` per
+                continuous joint, whose PyBullet angle becomes θ in (−π, π]).
+            v: Joint velocities (rad/s or m/s), shape (nv,); default zeros.
+
+        Raises:
+            InvalidParameterError: a wrong shape, a non-finite value, or a continuous joint's pair off the
+                unit circle (|‖(c, s)‖ − 1| > 1e-6: it names no angle).
+        """
         q, v = self.robot.check_configuration(q, v)
+        if self._continuous.size:
+            if not pin.isNormalized(self.robot.model, q, 1e-6):
+                raise InvalidParameterError(f"q={q} is not a configuration of robot {self.robot.name!r}: the "
+                                            "(cos, sin) pair of a continuous joint must have norm 1")
+            q = self.robot.angles(q)
         for j, qi, vi in zip(self.joint_indices, q, v):
             self._p.resetJointState(self.body, j, float(qi), float(vi), physicsClientId=self.client)
         for j, value in self._locked:  # the held joints too: a reset must not depend on the past
             self._p.resetJointState(self.body, j, value, 0.0, physicsClientId=self.client)
 
-    def measured_state(self) -> tuple[np.ndarray, np.ndarray]:
-        """(q, v) of the controlled joints as PyBullet has them (rad, rad/s)."""
+    def _joint_states(self) -> tuple[np.ndarray, np.ndarray]:
+        """PyBullet's joint positions (rad or m; a continuous joint's angle, unbounded) and velocities, shape (nv,)."""
         states = self._p.getJointStates(self.body, self.joint_indices, physicsClientId=self.client)
         return np.array([s[0] for s in states]), np.array([s[1] for s in states])
 
+    def measured_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """(q, v) of the controlled joints as PyBullet has them: q of shape (nq,) in taskstack's coordinates
+        (module docstring: rad or m, ``(cos θ, sin θ)`` of a continuous joint's angle θ), v (rad/s or m/s) of
+        shape (nv,)."""
+        q, v = self._joint_states()
+        if self._continuous.size:
+            q = self.robot.configuration(q)
+        return q, v
     def apply_torques(self, tau) -> None:
         """Joint torques (N·m) for the next physics steps, clipped to the URDF effort limits."""
         tau = np.asarray(tau, dtype=float)
@@ -175,8 +216,22 @@ class PyBulletWorld:
                                           forces=tau.tolist(), physicsClientId=self.client)
 
     def apply_position_targets(self, q, v=None) -> None:
-        """PyBullet position motors on the controlled joints: targets q (rad), v (rad/s), forces up to the effort limits."""
+        """PyBullet position motors on the controlled joints, forces up to the effort limits.
+
+        Args:
+            q: Target configuration, shape (nq,), in taskstack's coordinates (module docstring).
+            v: Target velocities (rad/s or m/s), shape (nv,); default zeros.
+
+        A continuous joint's target angle is put within π of its present PyBullet angle: the motor drives the
+        angle error θ* − θ without wrapping it, so a target across ±π would send the joint the long way round.
+        """
         q, v = self.robot.check_configuration(q, v)
+        if self._continuous.size:
+            q = self.robot.angles(q)
+            c = self._continuous
+            now = self._joint_states()[0][c]
+            turn = q[c] - now
+            q[c] = now + (turn - 2.0 * np.pi * np.round(turn / (2.0 * np.pi)))  # θ + (θ* − θ wrapped into [−π, π])
         self._p.setJointMotorControlArray(self.body, self.joint_indices, self._p.POSITION_CONTROL,
                                           targetPositions=q.tolist(), targetVelocities=v.tolist(),
                                           forces=self.robot.effort_limit.tolist(), physicsClientId=self.client)
