@@ -6,9 +6,14 @@ physics substeps of ``h`` s. The joint references are the trajectory that
 constant q̈ produces from the measured state under PyBullet's own
 semi-implicit Euler substeps, after k substeps::
 
-    v_ref,k = v + k h q̈,      q_ref,k = q + k h v + ½ k (k + 1) h² q̈        (rad/s, rad)
+    v_ref,k = v + k h q̈,      q_ref,k = q ⊕ (k h v + ½ k (k + 1) h² q̈)        (rad/s, rad)
 
-(the world's joints are 1-DoF, so q is a vector space). At every substep the
+where ``⊕`` is ``pin.integrate``: a 1-DoF joint's coordinate moves by the
+displacement itself (``q + Δ``), a continuous joint's ``(cos θ, sin θ)`` pair
+turns by it (PyBullet integrates the joint's angle θ the same way, so the
+reference is still exactly the simulated motion). On a robot without
+continuous joints q is a vector space and the references are computed as the
+plain sums (:meth:`TrackedExecution.references`). At every substep the
 torque is computed from the current measured state (q_m, v_m) and the
 reference at the same instant::
 
@@ -97,8 +102,12 @@ class LimitExcess(NamedTuple):
 class JointLimits:
     """URDF joint limits of a robot and the :class:`LimitExcess` of measured states against them.
 
+    Position limits bound the coordinates of 1-DoF joints
+    (:meth:`taskstack.robots.RobotModel.bounded_coordinates`); a continuous joint has none (its URDF ``limit``
+    gives only effort and velocity), so its ``(cos θ, sin θ)`` pair gets the bounds (−∞, ∞).
+
     Args:
-        robot: The taskstack robot (1-DoF joints: q and v have the same size).
+        robot: The taskstack robot.
 
     Raises:
         InvalidParameterError: a velocity limit that is not finite and > 0 (no ratio to report).
@@ -107,13 +116,17 @@ class JointLimits:
     def __init__(self, robot):
         self.lower = robot.lower_position_limit
         self.upper = robot.upper_position_limit
+        if robot.nq != robot.nv:
+            bounded = robot.bounded_coordinates()
+            self.lower[~bounded], self.upper[~bounded] = -np.inf, np.inf
         self.velocity = robot.velocity_limit
         if not np.all(np.isfinite(self.velocity) & (self.velocity > 0)):
             raise InvalidParameterError(f"robot {robot.name!r} needs finite velocity limits > 0 (rad/s), "
                                         f"its URDF has {self.velocity}")
 
     def excess(self, q, v) -> LimitExcess:
-        """:class:`LimitExcess` of measured states: q (rad), v (rad/s) of shape (nq,), or (k, nq) for k states."""
+        """:class:`LimitExcess` of measured states: q of shape (nq,) (taskstack's coordinates, rad or m), v (rad/s)
+        of shape (nv,), or (k, nq) and (k, nv) for k states."""
         q, v = np.asarray(q, dtype=float), np.asarray(v, dtype=float)
         beyond = max(float(np.max(q - self.upper)), float(np.max(self.lower - q)), 0.0)
         return LimitExcess(float(np.max(np.abs(v) / self.velocity)), beyond)
@@ -243,6 +256,8 @@ class TrackedExecution:
             raise ValueError(f"control_dt={control_dt} s must be a multiple of the physics step {world.time_step} s")
         self.tracker = ComputedTorque(world.robot) if tracker is None else tracker
         self.limits = JointLimits(world.robot)
+        #: No continuous joint: q is a vector space, the references are plain sums (same values as pin.integrate).
+        self._vector_space = world.robot.nq == world.robot.nv
         # Substep k = 0..n of a period: time k h (s) and the position weight ½ k (k + 1) h² (s²) of q̈.
         h = world.time_step
         k = np.arange(self.substeps + 1, dtype=float)
@@ -251,7 +266,7 @@ class TrackedExecution:
         self.reset(world.measured_state()[0])
 
     def reset(self, q0) -> None:
-        """Put the robot at rest at ``q0`` (rad) and the references on it."""
+        """Put the robot at rest at ``q0`` (shape (nq,), taskstack's coordinates) and the references on it."""
         self.world.reset(q0)
         self.q_ref = np.asarray(q0, dtype=float).copy()
         self.v_ref = np.zeros(self.world.robot.nv)
@@ -263,14 +278,21 @@ class TrackedExecution:
         return float(np.abs(pin.difference(self.world.robot.model, q, self.q_ref)).max())
 
     def references(self, q, v, qdd, k) -> tuple[np.ndarray, np.ndarray]:
-        """(q_ref,k, v_ref,k): where constant ``qdd`` takes the state (q, v) in k physics substeps (rad, rad/s).
+        """(q_ref,k, v_ref,k): where constant ``qdd`` takes the state (q, v) in k physics substeps.
 
+        ``q_ref,k = q ⊕ (t_k v + t2_k q̈)`` (module docstring; ``pin.integrate``, the plain sum when the robot
+        has no continuous joint), ``v_ref,k = v + t_k q̈``; q in taskstack's coordinates, v (rad/s), q̈ (rad/s²).
         ``k`` is an int (shapes (nq,), (nv,)) or an int array (shapes (len(k), nq), (len(k), nv)).
         """
         t, t2 = self._t[k], self._t2[k]
         if np.ndim(k):
             t, t2 = t[:, None], t2[:, None]
-        return q + t * v + t2 * qdd, v + t * qdd
+        if self._vector_space:
+            return q + t * v + t2 * qdd, v + t * qdd
+        model, step = self.world.robot.model, t * v + t2 * qdd  # tangent displacement(s), shape (nv,) or (len(k), nv)
+        if np.ndim(k):
+            return np.array([pin.integrate(model, q, d) for d in step]), v + t * qdd
+        return pin.integrate(model, q, step), v + t * qdd
 
     def control_step(self, q, v):
         """One control period from the measured (q, v): solve, then run the substeps on the references."""

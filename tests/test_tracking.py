@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 import taskstack as ts
@@ -106,24 +107,76 @@ def test_references_do_not_wind_up_past_a_joint_stop(panda):
     assert errors[-1] <= max(errors[-20:-10]) + 1e-4  # not growing
 
 
-def test_references_are_the_constant_acceleration_motion_of_the_physics_substeps(panda, rng):
+@pytest.mark.parametrize("name", ["panda", "kinova"])
+def test_references_are_the_constant_acceleration_motion_of_the_physics_substeps(name, rng):
     """The references after k substeps equal k steps of PyBullet's semi-implicit Euler with constant q̈
-    (``v += h q̈; q += h v``) from the given state, iterated independently here."""
+    (``v += h q̈; θ += h v``) on the joint angles θ from the given state, iterated independently here; a continuous
+    joint's reference is the (cos θ, sin θ) of that angle (the Kinova's joints 1, 4 and 6, angles beyond ±π)."""
     from taskstack.envs.tracking import TrackedExecution
 
-    world = PyBulletWorld(panda, floor=False, time_step=0.005)
+    robot = ts.load_robot(name)
+    world = PyBulletWorld(robot, floor=False, time_step=0.005)
     try:
-        execution = TrackedExecution(_PushPast(Q0["panda"]), world, control_dt=0.05)
+        execution = TrackedExecution(_Constant(np.zeros(robot.nv)), world, control_dt=0.05)
         for _ in range(5):
-            q = panda.random_configuration(rng, margin=0.1)
-            v, qdd = rng.uniform(-1, 1, panda.nv), rng.uniform(-10, 10, panda.nv)
-            qk, vk = q.copy(), v.copy()
+            angles = rng.uniform(-3.0 * np.pi, 3.0 * np.pi, robot.nv)
+            q, v, qdd = robot.configuration(angles), rng.uniform(-1, 1, robot.nv), rng.uniform(-10, 10, robot.nv)
+            theta, vk = angles.copy(), v.copy()
             for k in range(execution.substeps + 1):
                 q_ref, v_ref = execution.references(q, v, qdd, k)
-                np.testing.assert_allclose(q_ref, qk, atol=1e-12)
+                np.testing.assert_allclose(q_ref, robot.configuration(theta), atol=1e-12)
                 np.testing.assert_allclose(v_ref, vk, atol=1e-12)
                 vk = vk + world.time_step * qdd
-                qk = qk + world.time_step * vk
+                theta = theta + world.time_step * vk
+            rows = execution.references(q, v, qdd, np.arange(execution.substeps + 1))  # the vectorized form
+            for k in range(execution.substeps + 1):
+                np.testing.assert_array_equal(rows[0][k], execution.references(q, v, qdd, k)[0])
+                np.testing.assert_array_equal(rows[1][k], execution.references(q, v, qdd, k)[1])
+    finally:
+        world.close()
+
+
+class _Constant:
+    """A controller that asks for the same q̈ (rad/s²) at every state."""
+
+    def __init__(self, qdd):
+        self.qdd = np.asarray(qdd, dtype=float)
+
+    def step(self, q, v):
+        from taskstack.envs.tracking import JointTargetOutput
+
+        return JointTargetOutput(self.qdd.copy(), ts.SolveStatus.OPTIMAL)
+
+
+def test_a_control_period_of_constant_acceleration_ends_where_pin_integrate_says_on_the_kinova(rng):
+    """From random moving states of the Kinova (continuous joints beyond ±π), one tracked control period of a
+    constant q̈ (10 substeps of 5 ms) ends at ``pin.integrate(q, δt v + (n+1)/(2n) δt² q̈)`` and ``v + δt q̈``: the
+    computed torque tracks the motion on the joints' circles. Measured: ≤ 2.3e-5 rad and 6e-4 rad/s for motions
+    of 1–2e-2 rad (the bounds leave about 4× margin); adding the displacement to the (cos, sin) coordinates
+    instead would be off by the motion itself."""
+    from taskstack.envs.tracking import TrackedExecution
+
+    robot = ts.load_robot("kinova")
+    model, dt = robot.model, 0.05
+    world = PyBulletWorld(robot, floor=False, time_step=0.005)
+    try:
+        for _ in range(6):
+            angles = rng.uniform(-3.0 * np.pi, 3.0 * np.pi, robot.nv)
+            for joint in model.joints[1:]:  # the 1-DoF joints in the middle 60 % of their range
+                if joint.nq == 1:
+                    lo, hi = model.lowerPositionLimit[joint.idx_q], model.upperPositionLimit[joint.idx_q]
+                    angles[joint.idx_v] = rng.uniform(lo + 0.2 * (hi - lo), hi - 0.2 * (hi - lo))
+            q, v = robot.configuration(angles), rng.uniform(-0.5, 0.5, robot.nv) * robot.velocity_limit
+            qdd = rng.uniform(-5.0, 5.0, robot.nv)
+            execution = TrackedExecution(_Constant(qdd), world, control_dt=dt)
+            world.reset(q, v)
+            execution.control_step(*world.measured_state())
+            q_end, v_end = world.measured_state()
+            n = execution.substeps
+            expected = pin.integrate(model, q, dt * v + (n + 1) / (2 * n) * dt * dt * qdd)
+            assert np.abs(pin.difference(model, expected, q_end)).max() < 1e-4
+            assert np.abs(v_end - (v + dt * qdd)).max() < 2e-3
+            assert execution.tracking_error(q_end) < 1e-4
     finally:
         world.close()
 
@@ -150,3 +203,24 @@ def test_references_restart_at_the_measured_state_after_a_disturbance(panda):
     assert execution.tracking_error(qm) < 2e-3
     np.testing.assert_allclose(execution.v_ref, v + 0.05 * out.qdd, atol=1e-12)
     assert np.abs(vm - execution.v_ref).max() < 0.05
+
+
+def test_joint_limits_bound_the_1dof_joints_and_leave_continuous_ones_free():
+    """The Kinova's continuous joints have no position limits: their (cos, sin) coordinates get (−∞, ∞); its
+    other joints keep the URDF's, and a state past one of them shows the excess (rad), whatever the continuous
+    joints' angles."""
+    from taskstack.envs.tracking import JointLimits
+
+    robot = ts.load_robot("kinova")
+    limits = JointLimits(robot)
+    bounded = robot.bounded_coordinates()
+    assert bounded.tolist() == [False, False, True, True, False, False, True, False, False]
+    assert np.all(np.isneginf(limits.lower[~bounded])) and np.all(np.isposinf(limits.upper[~bounded]))
+    np.testing.assert_array_equal(limits.lower[bounded], robot.lower_position_limit[bounded])
+    np.testing.assert_array_equal(limits.upper[bounded], robot.upper_position_limit[bounded])
+    angles = np.array([7.0, 3.0, 2.0, -9.0, 3.0, 4.0])
+    assert limits.excess(robot.configuration(angles), np.zeros(6)) == (0.0, 0.0)
+    angles[4] = robot.upper_position_limit[6] + 0.03  # joint 5 (q index 6) 30 mrad past its upper limit
+    v = 0.5 * robot.velocity_limit
+    excess = limits.excess(robot.configuration(angles), v)
+    assert excess.position_excess_rad == pytest.approx(0.03, abs=1e-12) and excess.speed_ratio == pytest.approx(0.5)
