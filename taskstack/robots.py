@@ -182,8 +182,26 @@ KNOWN_ROBOTS: dict[str, RobotSpec] = {
     ),
     "so100": RobotSpec("so_arm_description/urdf/so100.urdf", "gripper", locked_joints=("gripper",)),
     "so101": RobotSpec("so_arm_description/urdf/so101.urdf", "gripper_frame_link", locked_joints=("gripper",)),
+    # Kinova Jaco2 j2s6s200: joints 1, 4 and 6 continuous. Home: the tool 0.45 m ahead of the base at 0.4 m, its
+    # approach axis (the end-effector frame's x) down, the forearm level 0.26 m above the tool; joint 6 turned by
+    # π/2 so that the two fingers spread along the panel's width, not towards it (across they came within 3–6 cm
+    # of the panel at the start), the camera 6 cm radially outward of the tool on that frame's −y. Scene scale 0.7:
+    # the arm is large (0.99 m from shoulder to tool) but its forearm stays level about 0.26 m above the tool
+    # whatever the reach, so at the goal beside the panel it passes over the panel's top edge, which stands
+    # 0.15 s above the hand. At scale 1 the forearm's capsule (4.5 cm radius) met d_s over the edge before the
+    # hand could both reach the goal and look at the inspection point (21 of 30 scripted scenes failed so, seeds
+    # 0–29; 5 of 30 at 0.8, none at 0.7 and 0.6): 0.264 − 0.15·s − 0.045 − d_s leaves 2 cm at s = 1 and 6 cm at
+    # 0.7 for the spreads of the goal and panel heights and the tilt the gaze needs. Below about 0.6 the panel
+    # stands closer to the hand than the start clearance. The arm is slow (0.63–0.84 rad/s) but not
+    # limited by it here: the scripted policy's avoid episodes end in 2.3 s of the 5 s at scale 0.7.
     "kinova": RobotSpec(
-        "kinova_description/robots/kinova.urdf", "j2s6s200_end_effector", srdf="kinova_description/srdf/kinova.srdf"
+        "kinova_description/robots/kinova.urdf", "j2s6s200_end_effector", srdf="kinova_description/srdf/kinova.srdf",
+        setup=RobotSetup(
+            home=(-1.549, 3.487, 1.924, 0.0, 4.72, 1.5707963267948966),
+            camera=CameraSpec("j2s6s200_end_effector", (0.0, -0.06, 0.0), (0.0, 1.5707963267948966, 0.0)),
+            workspace=Workspace((0.2, -0.55, 0.1), (0.8, 0.55, 0.85), (0.3, -0.35, 0.2), (0.6, 0.35, 0.6)),
+            scene_scale=0.7,
+        ),
     ),
 }
 

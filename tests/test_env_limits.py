@@ -1,7 +1,8 @@
 """The simulated arm stays within its URDF limits, measured after every PyBullet physics substep.
 
 Under random and adversarial action sequences (all +1, all −1, alternating extremes, random
-extremes with a new phase every step) on every id, robot and action mode, the joint speeds stay
+extremes with a new phase every step) on every id and action mode, for the Panda, the UR5 and the
+Kinova (continuous joints: no position limit, their speed limits as any joint's), the joint speeds stay
 within 1.1× their URDF velocity limits and the positions within the URDF limits + 2 mrad. The
 states are read here straight from PyBullet (``getJointStates`` after each ``stepSimulation``),
 independently of the environment's own monitor, and the env's ``info`` keys
@@ -37,7 +38,11 @@ class SubstepReader:
         robot = env.unwrapped.robot
         self.world, self._step = world, world.step
         self.v_max = robot.velocity_limit
-        self.lower, self.upper = robot.lower_position_limit, robot.upper_position_limit
+        # Position limits bound the 1-DoF joints; PyBullet's state of a continuous joint is an unlimited angle.
+        joints = [j for j in robot.model.joints[1:] if j.nq == 1]
+        self.bounded = [j.idx_v for j in joints]  # their entries in PyBullet's joint states (v order)
+        limits = [j.idx_q for j in joints]
+        self.lower, self.upper = robot.lower_position_limit[limits], robot.upper_position_limit[limits]
         self.ratio = self.excess = 0.0
         self.contacts = 0
         self.effort, self.torque_ratio = robot.effort_limit, 0.0
@@ -54,7 +59,7 @@ class SubstepReader:
             self._step(1)
             states = pybullet.getJointStates(self.world.body, self.world.joint_indices,
                                              physicsClientId=self.world.client)
-            q = np.array([s[0] for s in states])
+            q = np.array([s[0] for s in states])[self.bounded]
             v = np.array([s[1] for s in states])
             self.ratio = max(self.ratio, float(np.max(np.abs(v) / self.v_max)))
             self.excess = max(self.excess, float(np.max(np.maximum(q - self.upper, self.lower - q))), 0.0)
@@ -109,7 +114,7 @@ def check_adversarial_episode(env) -> None:
 
 
 @pytest.mark.parametrize("action_mode", ["references", "joint"])
-@pytest.mark.parametrize("robot", ["panda", "ur5"])
+@pytest.mark.parametrize("robot", ["panda", "ur5", "kinova"])  # the Kinova: continuous joints (nq = 9, nv = 6)
 @pytest.mark.parametrize("env_id", IDS)
 def test_measured_joint_states_stay_within_the_limits_under_adversarial_actions(env_id, robot, action_mode):
     env = gym.make(env_id, robot=robot, action_mode=action_mode)
@@ -119,7 +124,7 @@ def test_measured_joint_states_stay_within_the_limits_under_adversarial_actions(
         env.close()
 
 
-@pytest.mark.parametrize("robot", ["panda", "ur5"])
+@pytest.mark.parametrize("robot", ["panda", "ur5", "kinova"])
 def test_position_control_and_the_soft_stack_stay_within_the_limits_too(robot):
     """PyBullet's position motors on the references (``control="position"``), and the soft-weighted stack."""
     for kwargs in ({"control": "position"}, {"mode": "soft"}):
@@ -139,7 +144,8 @@ def test_the_info_keys_report_a_state_pushed_past_the_limits(robot):
         u = env.unwrapped
         env.reset(seed=0)
         q, v = u.world.measured_state()
-        q[1], v[1] = u.robot.upper_position_limit[1] + 0.05, 2.0 * u.robot.velocity_limit[1]
+        second = u.robot.model.joints[2].idx_q  # the second joint's coordinate (a 1-DoF joint on every robot)
+        q[second], v[1] = u.robot.upper_position_limit[second] + 0.05, 2.0 * u.robot.velocity_limit[1]
         u.world.reset(q, v)
         reader = SubstepReader(env)
         _, _, _, _, info = u.step(np.zeros(env.action_space.shape, dtype=np.float32))
