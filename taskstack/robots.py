@@ -194,12 +194,17 @@ KNOWN_ROBOTS: dict[str, RobotSpec] = {
     # 0.7 for the spreads of the goal and panel heights and the tilt the gaze needs. Below about 0.6 the panel
     # stands closer to the hand than the start clearance. The arm is slow (0.63–0.84 rad/s) but not
     # limited by it here: the scripted policy's avoid episodes end in 2.3 s of the 5 s at scale 0.7.
+    # Free-space goal box: pointing down puts the wrist 0.264 m above the tool, and the upper arm and forearm
+    # (0.41 + 0.31 m) reach it only within ~0.71 m of the shoulder (joints 10 % inside their ranges), i.e.
+    # r² + (z − 0.012)² ≤ 0.71² for the tool at radius r and height z (m). The Panda's box reaches 0.91 m
+    # there (23 of 100 scripted ReachGaze scenes failed, the goal too high and far to look down from); this
+    # one's far corner (0.5, ±0.3, 0.35) is at 0.67 m, and r ≥ 0.3 m keeps room for the folded wrist.
     "kinova": RobotSpec(
         "kinova_description/robots/kinova.urdf", "j2s6s200_end_effector", srdf="kinova_description/srdf/kinova.srdf",
         setup=RobotSetup(
             home=(-1.549, 3.487, 1.924, 0.0, 4.72, 1.5707963267948966),
             camera=CameraSpec("j2s6s200_end_effector", (0.0, -0.06, 0.0), (0.0, 1.5707963267948966, 0.0)),
-            workspace=Workspace((0.2, -0.55, 0.1), (0.8, 0.55, 0.85), (0.3, -0.35, 0.2), (0.6, 0.35, 0.6)),
+            workspace=Workspace((0.2, -0.55, 0.1), (0.8, 0.55, 0.85), (0.3, -0.3, 0.15), (0.5, 0.3, 0.35)),
             scene_scale=0.7,
         ),
     ),
