@@ -49,16 +49,17 @@ the q̈ the URDF efforts can deliver).
       Avoid:       "avoid>reach>gaze", "avoid>gaze>reach", "gaze>avoid>reach"
 
 ``action_mode="joint"`` bypasses the QP: the action (layout ``{"joint_step": slice(0, nv)}``) is a bounded
-joint position target change, ``Δq = JOINT_STEP · a`` (rad) per env step, reached by
+joint position target change, ``Δq = JOINT_STEP · a`` (rad, one entry per joint; a continuous joint's
+target turns along its circle, ``pin.integrate``) per env step, reached by
 a joint PD whose q̈ is clipped into the same joint bounds and tracked by the
 same computed-torque loop (the RL baseline without the task stack).
 Out-of-range actions are clipped; NaN/inf or a wrong shape raise ``ValueError``,
 entries that are not real numbers (complex, bool, strings) ``TypeError``.
 
 **Observation**: ``Dict(observation, achieved_goal, desired_goal)``. The
-``observation`` vector is hand position (m) and velocity (m/s), q (rad),
-v (rad/s); then, in gaze scenarios, the inspection point (m), the camera's
-optical axis (unit, world) and the gaze angle error (rad); in avoid
+``observation`` vector is hand position (m) and velocity (m/s), q (rad; nq entries, a continuous joint's
+as its ``(cos θ, sin θ)`` pair, :mod:`taskstack.envs.world`), v (rad/s; nv entries); then, in gaze
+scenarios, the inspection point (m), the camera's optical axis (unit, world) and the gaze angle error (rad); in avoid
 scenarios the panel's centre (m), velocity (m/s) and half extents along the world axes (m) and
 the smallest robot–obstacle distance (m, capped at 1); and the active phase
 one-hot when there are several (``env.unwrapped.observation_layout`` maps
