@@ -206,6 +206,7 @@ class PyBulletWorld:
         if self._continuous.size:
             q = self.robot.configuration(q)
         return q, v
+
     def apply_torques(self, tau) -> None:
         """Joint torques (N·m) for the next physics steps, clipped to the URDF effort limits."""
         tau = np.asarray(tau, dtype=float)
