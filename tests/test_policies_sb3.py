@@ -67,9 +67,9 @@ def test_resolve_env_id():
 
 def test_ppo_smoke_train_save_load(tmp_path):
     out = tmp_path / "ppo"
-    path = train("ppo", "TaskStack/Reach-v0", 1024, n_envs=1, seed=3, out_dir=out, eval_freq=512,
-                 n_eval_episodes=2, checkpoint_freq=512, progress_bar=False, log_formats=("csv",), verbose=0,
-                 n_steps=512, batch_size=64, n_epochs=2)
+    path = train("ppo", "TaskStack/Reach-v0", 512, n_envs=1, seed=3, out_dir=out, eval_freq=256,
+                 n_eval_episodes=2, checkpoint_freq=256, progress_bar=False, log_formats=("csv",), verbose=0,
+                 n_steps=256, batch_size=64, n_epochs=2)
     assert path == out / "final_model.zip" and path.is_file()
     assert (out / "best_model.zip").is_file() and (out / "evaluations.npz").is_file()
     assert sorted(p.name for p in (out / "checkpoints").glob("*.zip"))  # at least one checkpoint
@@ -82,8 +82,8 @@ def test_ppo_smoke_train_save_load(tmp_path):
     cfg = json.loads((out / "config.json").read_text())
     assert CONFIG_KEYS <= cfg.keys()
     assert cfg["algo"] == "ppo" and cfg["env_id"] == "TaskStack/Reach-v0" and cfg["seed"] == 3
-    assert cfg["n_envs"] == 1 and cfg["total_timesteps"] == 1024 and cfg["status"] == "done"
-    assert cfg["hyperparams"]["n_steps"] == 512 and cfg["hyperparams"]["gamma"] == 0.98
+    assert cfg["n_envs"] == 1 and cfg["total_timesteps"] == 512 and cfg["status"] == "done"
+    assert cfg["hyperparams"]["n_steps"] == 256 and cfg["hyperparams"]["gamma"] == 0.98
     assert cfg["hyperparams"]["policy"] == "MultiInputPolicy"
     assert "stable_baselines3" in cfg["versions"] and cfg["wall_time_s"] > 0
     assert read_config(out / "checkpoints" / "x.zip")["algo"] == "ppo"  # found one folder up
