@@ -465,8 +465,8 @@ def _start_state(ctx: _RobotContext, kind: str, bounds: ts.JointBounds, rng) -> 
     bounded = np.flatnonzero(ctx.q_index >= 0)
     qi = ctx.q_index
     q = robot.random_configuration(rng)
-    # Bounded joints uniformly inside their bounds (RobotModel.random_configuration leaves them at pin.integrate's
-    # value on robots with continuous joints, which may lie outside the limits).
+    # Bounded joints uniformly inside the joint bounds' position limits (the bounds' own q_min, q_max; the URDF's
+    # limits are what random_configuration draws in).
     q[qi[bounded]] = rng.uniform(bounds.q_min[bounded], bounds.q_max[bounded])
     if kind == "singular":
         if robot.name.startswith("ur"):

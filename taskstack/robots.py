@@ -389,18 +389,30 @@ class RobotModel:
     def random_configuration(self, rng: np.random.Generator, margin: float = 0.0) -> np.ndarray:
         """Uniformly random configuration inside the position limits shrunk by ``margin`` (fraction of the range).
 
-        Joints with infinite or very wide limits (continuous joints, ±2π) are drawn in [-π, π].
+        A 1-DoF joint's angle (rad or m) is uniform in its limits; joints with infinite or very wide limits
+        (±2π and more) and continuous joints (whose ``(cos θ, sin θ)`` pair has no limits) get an angle
+        uniform in [-π, π], shrunk alike. Robots with other joint kinds (nq > 2 per joint) get a random tangent
+        step of up to ±π from the neutral configuration.
         """
-        lo = self.model.lowerPositionLimit.copy()
-        hi = self.model.upperPositionLimit.copy()
+        model = self.model
+        lo = model.lowerPositionLimit.copy()
+        hi = model.upperPositionLimit.copy()
+        if model.nq != model.nv:
+            if any(joint.nq > 2 for joint in model.joints[1:]):
+                return pin.integrate(model, self.neutral(), rng.uniform(-np.pi, np.pi, model.nv))
+            # One angle per velocity coordinate: a 1-DoF joint's limits, a continuous joint's circle.
+            at_v = [(joint.idx_q, joint.idx_v, joint.nq) for joint in model.joints[1:]]
+            lo_v, hi_v = np.empty(model.nv), np.empty(model.nv)
+            for iq, iv, nq in at_v:
+                lo_v[iv], hi_v[iv] = (lo[iq], hi[iq]) if nq == 1 else (-np.inf, np.inf)
+            lo, hi = lo_v, hi_v
         wide = ~np.isfinite(lo) | ~np.isfinite(hi) | (hi - lo > 2 * np.pi)
         lo[wide], hi[wide] = -np.pi, np.pi
         span = hi - lo
         lo, hi = lo + margin * span, hi - margin * span
-        if self.model.nq == self.model.nv:
+        if model.nq == model.nv:
             return rng.uniform(lo, hi)
-        # Unbounded (e.g. continuous) joints: integrate a random tangent vector from neutral.
-        return pin.integrate(self.model, self.neutral(), rng.uniform(-np.pi, np.pi, self.model.nv))
+        return self.configuration(rng.uniform(lo, hi))
 
     def configuration(self, angles) -> np.ndarray:
         """``q`` (shape (nq,)) of joint angles ``angles`` (rad or m, one per velocity coordinate, shape (nv,)).

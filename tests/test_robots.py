@@ -150,6 +150,26 @@ def test_urdf_path_has_no_default_locks(panda):
     assert locked.nv == 7
 
 
+def test_random_configurations_of_a_robot_with_continuous_joints_respect_the_limits(rng):
+    """The Kinova (joints 1, 4, 6 continuous): bounded joints inside their limits shrunk by the margin, continuous
+    pairs on the unit circle with angles spread over the whole circle."""
+    kinova = ts.load_robot("kinova")
+    bounded = kinova.bounded_coordinates()
+    lo, hi = kinova.lower_position_limit[bounded], kinova.upper_position_limit[bounded]
+    margin = 0.1
+    qs = np.array([kinova.random_configuration(rng, margin=margin) for _ in range(300)])
+    inner_lo, inner_hi = lo + margin * (hi - lo), hi - margin * (hi - lo)
+    assert np.all(qs[:, bounded] >= inner_lo) and np.all(qs[:, bounded] <= inner_hi)
+    # the draws fill the shrunk range (uniform, 300 draws: every quarter of it is hit)
+    frac = (qs[:, bounded] - inner_lo) / (inner_hi - inner_lo)
+    assert np.all([np.histogram(frac[:, j], bins=4, range=(0, 1))[0].min() > 30 for j in range(frac.shape[1])])
+    angles = np.array([kinova.angles(q) for q in qs])
+    continuous = [j.idx_v for j in kinova.model.joints[1:] if j.nq == 2]
+    assert len(continuous) == 3 and all(pin.isNormalized(kinova.model, q, 1e-12) for q in qs)
+    spread = angles[:, continuous]
+    assert np.all(np.abs(spread) <= np.pi * (1 - margin) + 1e-12) and np.all(spread.max(0) - spread.min(0) > 4.0)
+
+
 def test_robot_configuration_helpers(robot, rng):
     """neutral() and random_configuration() have the model's nq and respect the position limits."""
     assert robot.neutral().shape == (robot.nq,)
