@@ -315,12 +315,7 @@ def _robot_context(name: str) -> _RobotContext:
         pin.framesForwardKinematics(model, data, robot.random_configuration(rng))
         for f, fid in zip(measured, ids):
             reach[f] = max(reach[f], float(np.linalg.norm(data.oMf[fid].translation - shoulder)))
-    q_index = np.full(robot.nv, -1)
-    for jid in range(1, model.njoints):
-        j = model.joints[jid]
-        if j.nq == 1 and j.nv == 1:
-            q_index[j.idx_v] = j.idx_q
-    ctx = _ROBOTS[name] = _RobotContext(robot, frames, reach, shoulder, q_index)
+    ctx = _ROBOTS[name] = _RobotContext(robot, frames, reach, shoulder, robot.bounded_q_index())
     return ctx
 
 

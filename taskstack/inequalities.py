@@ -113,11 +113,7 @@ class JointBounds(InequalityTerm):
         self.dt = as_scalar("dt", dt, minimum=0.0, strict=True)
         nv = robot.nv
         # q index of each velocity coordinate for 1-DoF joints; continuous joints (nq=2) are unbounded.
-        self._q_index = np.full(nv, -1)
-        for jid in range(1, model.njoints):
-            j = model.joints[jid]
-            if j.nq == 1 and j.nv == 1:
-                self._q_index[j.idx_v] = j.idx_q
+        self._q_index = robot.bounded_q_index()
         bounded = self._q_index >= 0
         lo_urdf = np.full(nv, -np.inf)
         hi_urdf = np.full(nv, np.inf)

@@ -401,10 +401,10 @@ class RobotModel:
             if any(joint.nq > 2 for joint in model.joints[1:]):
                 return pin.integrate(model, self.neutral(), rng.uniform(-np.pi, np.pi, model.nv))
             # One angle per velocity coordinate: a 1-DoF joint's limits, a continuous joint's circle.
-            at_v = [(joint.idx_q, joint.idx_v, joint.nq) for joint in model.joints[1:]]
-            lo_v, hi_v = np.empty(model.nv), np.empty(model.nv)
-            for iq, iv, nq in at_v:
-                lo_v[iv], hi_v[iv] = (lo[iq], hi[iq]) if nq == 1 else (-np.inf, np.inf)
+            index = self.bounded_q_index()
+            bounded = index >= 0
+            lo_v, hi_v = np.full(model.nv, -np.inf), np.full(model.nv, np.inf)
+            lo_v[bounded], hi_v[bounded] = lo[index[bounded]], hi[index[bounded]]
             lo, hi = lo_v, hi_v
         wide = ~np.isfinite(lo) | ~np.isfinite(hi) | (hi - lo > 2 * np.pi)
         lo[wide], hi[wide] = -np.pi, np.pi
@@ -460,13 +460,22 @@ class RobotModel:
                                             f"nv={joint.nv}) has no joint angle")
         return angles
 
+    def bounded_q_index(self) -> np.ndarray:
+        """Per velocity coordinate (int, shape (nv,)), the index in ``q`` of its 1-DoF joint's coordinate, the one
+        the URDF position limits bound; −1 for a continuous joint (its ``(cos θ, sin θ)`` pair has no limits)
+        and for other multi-coordinate joints."""
+        index = np.full(self.nv, -1)
+        for joint in self.model.joints[1:]:
+            if joint.nq == 1 and joint.nv == 1:
+                index[joint.idx_v] = joint.idx_q
+        return index
+
     def bounded_coordinates(self) -> np.ndarray:
         """Mask (bool, shape (nq,)) of the configuration coordinates of 1-DoF joints, the ones the URDF position
-        limits bound; a continuous joint's ``(cos θ, sin θ)`` pair is False (it has no position limits)."""
+        limits bound (:meth:`bounded_q_index`); a continuous joint's ``(cos θ, sin θ)`` pair is False."""
         mask = np.zeros(self.nq, dtype=bool)
-        for joint in self.model.joints[1:]:
-            if joint.nq == joint.nv:
-                mask[joint.idx_q : joint.idx_q + joint.nq] = True
+        index = self.bounded_q_index()
+        mask[index[index >= 0]] = True
         return mask
 
     def check_configuration(self, q, v=None) -> tuple[np.ndarray, np.ndarray]:
