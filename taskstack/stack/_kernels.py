@@ -637,9 +637,12 @@ def run(B, r, G, h, w, C, lower, upper, layout, eps, rank_tol, big, max_iter, co
         squared: (K',) written: ``‖RB_k q̈ − Rr_k‖²`` per reported level at the projected q̈ (once done).
 
     Returns:
-        ``(k, stage, x_hat, Z, LG, Lh, widen, x, violation, rounding)``: the first level not finished and the
-        stage whose QP it needs (``k`` = K if every level is done), the state the levels before it left, and,
-        if ``k`` = K, the projected q̈ with :func:`project_onto_box`'s violation and rounding flag.
+        ``(k, stage, x, violation, rounding, state)``: the first level not finished and the stage whose QP it
+        needs (``k`` = K if every level is done); if ``k`` = K, the projected q̈ with :func:`project_onto_box`'s
+        violation and rounding flag, and ``state`` empty; otherwise ``x`` is x̂ and ``state`` the
+        :class:`State` the levels before level k left, packed (:func:`pack_state`; every returned array costs
+        the call about 0.7 µs to hand to Python, and the state is needed only when a level goes to another
+        method).
     """
     tasks = TaskRows(B, r, layout[:, L_TASK_START].copy(), layout[:, L_TASK_STOP].copy())
     own = OwnRows(G, h, w, layout[:, L_OWN_START].copy(), layout[:, L_OWN_STOP].copy())
@@ -700,7 +703,7 @@ def run(B, r, G, h, w, C, lower, upper, layout, eps, rank_tol, big, max_iter, co
         stage = entry[k] if k < K else HARD
     s = state
     if k < layout.shape[0]:
-        return k, stage, s.x_hat, s.Z, s.LG, s.Lh, s.widen, s.x_hat, 0.0, True
+        return k, stage, s.x_hat, 0.0, True, pack_state(s)
     x, violation, rounding = project_onto_box(s.x_hat, box_lower, box_upper, n_box)
     n = x.shape[0]
     for j in range(level_rows.shape[0]):
@@ -711,4 +714,35 @@ def run(B, r, G, h, w, C, lower, upper, layout, eps, rank_tol, big, max_iter, co
                 e += RB[i, c] * x[c]
             total += e * e
         squared[j] = total
-    return k, stage, s.x_hat, s.Z, s.LG, s.Lh, s.widen, x, violation, rounding
+    return k, stage, x, violation, rounding, np.empty((0, n + 1))
+
+
+@njit(cache=True, nogil=True)
+def pack_state(state):
+    """A :class:`State` (x̂ of size n, Z of shape (n, nz), m lock rows) as one (1 + nz + m, n + 1) array: row 0 is
+    ``[x̂, nz + ½·widen]`` (exact in a float), rows ``1 … nz`` the columns of Z (last entry 0), rows ``1 + nz …``
+    the locks ``[LG_i, Lh_i]``. :func:`unpack_state` is its inverse."""
+    n = state.x_hat.shape[0]
+    nz = state.Z.shape[1]
+    m = state.LG.shape[0]
+    out = np.zeros((1 + nz + m, n + 1))
+    out[0, :n] = state.x_hat
+    out[0, n] = nz + (0.5 if state.widen else 0.0)
+    for j in range(nz):
+        for i in range(n):
+            out[1 + j, i] = state.Z[i, j]
+    for i in range(m):
+        out[1 + nz + i, :n] = state.LG[i]
+        out[1 + nz + i, n] = state.Lh[i]
+    return out
+
+
+def unpack_state(packed: np.ndarray) -> State:
+    """The :class:`State` that :func:`pack_state` packed (C-contiguous copies)."""
+    n = packed.shape[1] - 1
+    code = float(packed[0, n])
+    nz = int(code)
+    Z = np.ascontiguousarray(packed[1:1 + nz, :n].T)
+    LG = np.ascontiguousarray(packed[1 + nz:, :n])
+    Lh = np.ascontiguousarray(packed[1 + nz:, n])
+    return State(packed[0, :n].copy(), Z, LG, Lh, code - nz == 0.5)

@@ -70,6 +70,14 @@ _METHODS = ("none", "closed_form", DualActiveSetBackend.name)  # by the kernel's
 _NO_LEVELS = np.zeros(0, dtype=np.int64)
 
 
+def _contiguous(state: K.State) -> K.State:
+    """``state`` with C-contiguous arrays: the compiled step is typed (and compiled, once) for those; a state
+    that an external level's :func:`~taskstack.stack._kernels.finish_level` left may hold views."""
+    x_hat, Z, LG, Lh, widen = state
+    return K.State(np.ascontiguousarray(x_hat), np.ascontiguousarray(Z), np.ascontiguousarray(LG),
+                   np.ascontiguousarray(Lh), bool(widen))
+
+
 @dataclass
 class StackStatistics:
     """What a stack's solves needed, counted since it was built (or since :meth:`TaskStack.reset_statistics`).
@@ -472,16 +480,16 @@ class TaskStack:
         x_hat, Z, LG, Lh, widen = self._x0, self._eye, self._no_rows, _EMPTY, False
         k, stage = 0, int(layout[0, K.L_ENTRY])
         while True:
-            k, stage, x_hat, Z, LG, Lh, widen, x, violation, rounding = K.run(
+            k, stage, x, violation, rounding, packed = K.run(
                 problem.B, problem.r, problem.G, problem.h, problem.w, hard.C, hard.lower, hard.upper, layout,
                 self.epsilon, self.rank_tol, INF, self._max_iter, compiled, x_hat, Z, LG, Lh, widen, k, stage,
                 out.report, out.slack, box_lo, box_hi, n_box, self._B, self._r, self._level_rows, out.squared)
             if k == n_levels:
                 out.x, out.violation, out.rounding = x, violation, rounding
                 return out
-            state = K.State(x_hat, Z, LG, Lh, widen)
+            state = K.unpack_state(packed)
             res, state = self._external(problem, state, k, stage, backends[k], compiled, out)
-            x_hat, Z, LG, Lh, widen = state
+            x_hat, Z, LG, Lh, widen = _contiguous(state)
             if res is None:  # the stage's rows cannot hold as hard rows: its slack decides
                 stage = K.SLACK
                 continue
