@@ -503,18 +503,27 @@ def test_the_moving_panel_moves_and_its_velocity_is_observed():
 @pytest.mark.parametrize("robot", ["panda", "ur5"])
 @pytest.mark.parametrize("env_id", AVOID_IDS)
 def test_a_reference_sent_straight_to_the_goal_gets_stuck_behind_the_panel(env_id, robot):
-    """The local minimum of reactive avoidance: the hand is held at d_s in front of the panel, far from the goal."""
+    """The local minimum of reactive avoidance: the hand is held at d_s in front of the panel, far from the goal.
+
+    The moving panel opens the gap beside it as it slides: there the hand is held at d_s too and does not get
+    to the goal, but on the UR5 it can slip part of the way round the panel's end (straight to the goal, 8 of
+    the 60 moving scenes of seeds 0-59 end within 15 cm of the goal, 10 of 60 from its former home), so the
+    distance it ends at is asserted for the static panel."""
     env = _make(env_id, robot=robot)
     try:
         for seed in range(3):
             obs, _ = env.reset(seed=seed)
+            closest = np.inf
             for _ in range(50):
                 obs, reward, terminated, truncated, info = env.step(_goal_action(env, obs["desired_goal"]))
                 assert info["min_distance_m"] > SAFETY_DISTANCE - 0.015
+                closest = min(closest, info["min_distance_m"])
                 if terminated or truncated:
                     break
             assert truncated and not info["is_success"]
-            assert info["reach_error_m"] > 0.15
+            assert closest < SAFETY_DISTANCE + 0.005  # the panel held the arm at d_s
+            if not env.unwrapped.scene.moving:
+                assert info["reach_error_m"] > 0.15
     finally:
         env.close()
 

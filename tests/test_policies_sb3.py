@@ -132,12 +132,8 @@ def test_sac_her_smoke_train_save_load_same_predictions(tmp_path):
 @pytest.mark.parametrize("robot", ["panda", "ur5"])
 @pytest.mark.parametrize("env_id", ["TaskStack/ReachGazeAvoid-v0", "TaskStack/ReachGazeAvoidMoving-v0"])
 def test_scripted_policy_meets_spec_on_fixed_seeds(env_id, robot):
-    """Spec: the scripted baseline succeeds in >= 95 % of seeded episodes (Panda) and never collides.
-
-    The UR5's spec is lower, at what it measures: on seeds 0-39 and 100-139 its scripted policy succeeds in
-    95 / 83 % (static panel) and 83 / 85 % (moving panel) of the episodes; its failures end with the hand held
-    5-15 cm off the goal by the panel (the moving one sweeping back into the forearm), and on moving seed 39
-    the forearm reaches the floor. A known gap of the UR5's scene geometry (README, "Known limits")."""
+    """Spec: the scripted baseline succeeds in >= 95 % of seeded episodes and never collides, on the Panda and
+    on the UR5 (whose home posture keeps the avoid goals within its reach: taskstack.robots, the UR5's record)."""
     env = gym.make(env_id, robot=robot)
     try:
         summary = evaluate_policy(ScriptedPolicy(env), env_id, n_episodes=20, seed=0, env=env)
@@ -145,7 +141,7 @@ def test_scripted_policy_meets_spec_on_fixed_seeds(env_id, robot):
         env.close()
     assert summary["n_episodes"] == 20 and summary["episode_seed"] == list(range(20))
     assert summary["collisions"] == 0 and not any(summary["episode_collision"])
-    assert summary["success_rate"] >= (0.95 if robot == "panda" else 0.85), summary
+    assert summary["success_rate"] >= 0.95, summary
     # time to success is simulated time: steps × dt, within the 50-step (5 s) episode
     assert 0.0 < summary["mean_time_to_success_s"] <= 5.0
     ok_steps = [n for n, ok in zip(summary["episode_steps"], summary["episode_success"]) if ok]
