@@ -139,22 +139,23 @@ KNOWN_ROBOTS: dict[str, RobotSpec] = {
     # UR5: its avoid scenes' goals lie on the -y side only (on the +y side they leave the workspace box,
     # taskstack.envs.scenes.avoid_sides); the panel at 55 % of the way keeps 8 cm from the forearm at the start.
     # Home: the tool at (0.525, 0.175, 0.30) m, its orientation the one of the former home (0, -1.2, 1.4, -1.5,
-    # -1.5, 0.3), whose tool stood at (0.608, 0.115, 0.303). From there the avoid goals, 0.48 m further along -y,
-    # lay about 0.71 m from the base axis, near the end of the arm's reach with the tool pointing down: the arm
-    # arrived stretched (elbow joint 0.3-0.6 rad), its elbow lowered to the panel's height right beside the
-    # panel's near end, where the avoidance level (above reach and gaze) held the elbow's capsule
-    # (upper_arm_link) at d_s and the hand 2-7 cm off the goal with the camera 20-50 deg off the inspection
-    # point; the moving panel, sliding back, pushed that elbow down (shoulder lift ~0 rad, the elbow 13 cm
-    # above the floor; on moving seed 39 a link touched the floor). 4 of 60 static and 10 of 60 moving
-    # scripted scenes failed so (dev seeds 0-59). The new start puts them about 0.61 m from it: the
-    # elbow stays bent and high above the panel. Tool starts 3-11 cm closer to the base and 3.5-8.5 cm to +y
-    # all did well on those seeds (116-120 of the 120 static and moving scenes, against 106 before); this
-    # one, in the middle of them, did 120. The forearm lies about 10 cm on the -y side of the tool (the UR5's
-    # wrist offsets), towards the panel: from here 73 % of the drawn panels keep the 8 cm start clearance
-    # (START_CLEARANCE; the others are redrawn), from the former home 53 %; further to +y or closer, at
-    # (0.5, 0.2) or (0.45, 0.2), 1-5 %. Smaller scene scales (0.7, 0.8) bring the panel closer to that
-    # forearm (every -y scene was redrawn) and fit +y goals in the box, where the forearm ends held at d_s by
-    # the panel: all 60 scenes failed at either scale.
+    # -1.5, 0.3; to the rounding of the angles), whose tool stood at (0.608, 0.115, 0.303). From there the avoid
+    # goals, 0.48 m further along -y, lay about 0.71 m from the base axis, near the end of the arm's reach with the
+    # tool pointing down: the arm arrived stretched (elbow joint 0.3-0.6 rad), its elbow lowered to the panel's
+    # height right beside the panel's near end, where the avoidance level (above reach and gaze) held the elbow's
+    # capsule (upper_arm_link) at d_s and the hand 2-7 cm off the goal with the camera 20-50 deg off the inspection
+    # point; the moving panel, sliding back, pushed that elbow down (shoulder lift ~0 rad, the elbow 13 cm above
+    # the floor; on moving seed 39 a link touched the floor). 4 of 60 static and 10 of 60 moving scripted scenes
+    # failed so (dev seeds 0-59). The new start puts them about 0.61 m from it: the elbow stays bent (1.4-1.75 rad
+    # at the goal, static seeds 0-19), away from the panel's near end, and the link nearest the panel at the goal
+    # is the forearm or the wrist, 5.3 cm or more from it. Tool starts 3-11 cm closer to the base and 3.5-8.5 cm to
+    # +y all did well on those seeds (116-120 of the 120 static and moving scenes, against 106 before); this one,
+    # in the middle of them, did 120. The forearm lies about 10 cm on the -y side of the tool (the UR5's wrist
+    # offsets), towards the panel: from here 27 % of the drawn panels keep the 8 cm start clearance
+    # (START_CLEARANCE; the others are redrawn), from the former home 53 %; further to +y or closer, at (0.5, 0.2)
+    # or (0.45, 0.2), 1-5 %. Smaller scene scales (0.7, 0.8) bring the panel closer to that forearm (every -y scene
+    # was redrawn) and fit +y goals in the box; there the panel held the forearm: all 60 scenes failed at either
+    # scale.
     "ur5": RobotSpec(
         "ur_description/urdf/ur5_robot.urdf", "tool0", srdf="ur_description/srdf/ur5.srdf",
         setup=RobotSetup(
