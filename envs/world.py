@@ -180,7 +180,7 @@ class PyBulletWorld:
 
         Raises:
             InvalidParameterError: a wrong shape, a non-finite value, or a continuous joint's pair off the
-                unit circle (|‖(c, s)‖ − 1| > 1e-6: it names no angle).
+                unit circle (``abs(‖(c, s)‖ − 1) > 1e-6``: it names no angle).
         """
         q, v = self.robot.check_configuration(q, v)
         if self._continuous.size:
