@@ -138,24 +138,14 @@ KNOWN_ROBOTS: dict[str, RobotSpec] = {
     "ur3": RobotSpec("ur_description/urdf/ur3_robot.urdf", "tool0", srdf="ur_description/srdf/ur5.srdf"),
     # UR5: its avoid scenes' goals lie on the -y side only (on the +y side they leave the workspace box,
     # taskstack.envs.scenes.avoid_sides); the panel at 55 % of the way keeps 8 cm from the forearm at the start.
-    # Home: the tool at (0.525, 0.175, 0.30) m, its orientation the one of the former home (0, -1.2, 1.4, -1.5,
-    # -1.5, 0.3; to the rounding of the angles), whose tool stood at (0.608, 0.115, 0.303). From there the avoid
-    # goals, 0.48 m further along -y, lay about 0.71 m from the base axis, near the end of the arm's reach with the
-    # tool pointing down: the arm arrived stretched (elbow joint 0.3-0.6 rad), its elbow lowered to the panel's
-    # height right beside the panel's near end, where the avoidance level (above reach and gaze) held the elbow's
-    # capsule (upper_arm_link) at d_s and the hand 2-7 cm off the goal with the camera 20-50 deg off the inspection
-    # point; the moving panel, sliding back, pushed that elbow down (shoulder lift ~0 rad, the elbow 13 cm above
-    # the floor; on moving seed 39 a link touched the floor). 4 of 60 static and 10 of 60 moving scripted scenes
-    # failed so (dev seeds 0-59). The new start puts them about 0.61 m from it: the elbow stays bent (1.4-1.75 rad
-    # at the goal, static seeds 0-19), away from the panel's near end, and the link nearest the panel at the goal
-    # is the forearm or the wrist, 5.3 cm or more from it. Tool starts 3-11 cm closer to the base and 3.5-8.5 cm to
-    # +y all did well on those seeds (116-120 of the 120 static and moving scenes, against 106 before); this one,
-    # in the middle of them, did 120. The forearm lies about 10 cm on the -y side of the tool (the UR5's wrist
-    # offsets), towards the panel: from here 27 % of the drawn panels keep the 8 cm start clearance
-    # (START_CLEARANCE; the others are redrawn), from the former home 53 %; further to +y or closer, at (0.5, 0.2)
-    # or (0.45, 0.2), 1-5 %. Smaller scene scales (0.7, 0.8) bring the panel closer to that forearm (every -y scene
-    # was redrawn) and fit +y goals in the box; there the panel held the forearm: all 60 scenes failed at either
-    # scale.
+    # Home: the tool at (0.525, 0.175, 0.30) m, pointing down as from the former home (0, -1.2, 1.4, -1.5, -1.5,
+    # 0.3), whose tool stood at (0.608, 0.115, 0.303). From there the avoid goals lay ~0.71 m from the base axis,
+    # near the end of the reach with the tool down: the arm arrived stretched, and the avoidance level held its
+    # elbow at d_s beside the panel's near end, the hand 2-7 cm off the goal (4 of 60 static and 10 of 60 moving
+    # scripted scenes failed, dev seeds 0-59; the moving panel pushed the elbow towards the floor). From here they
+    # lie ~0.61 m away and the elbow stays bent above the panel (0 of the 120 failed; nearby starts 116-120).
+    # Smaller scene scales (0.7, 0.8) fail every scene: the panel then holds the forearm, which lies ~10 cm on the
+    # tool's -y side.
     "ur5": RobotSpec(
         "ur_description/urdf/ur5_robot.urdf", "tool0", srdf="ur_description/srdf/ur5.srdf",
         setup=RobotSetup(
@@ -200,23 +190,15 @@ KNOWN_ROBOTS: dict[str, RobotSpec] = {
     ),
     "so100": RobotSpec("so_arm_description/urdf/so100.urdf", "gripper", locked_joints=("gripper",)),
     "so101": RobotSpec("so_arm_description/urdf/so101.urdf", "gripper_frame_link", locked_joints=("gripper",)),
-    # Kinova Jaco2 j2s6s200: joints 1, 4 and 6 continuous. Home: the tool 0.45 m ahead of the base at 0.4 m, its
-    # approach axis (the end-effector frame's x) down, the forearm level 0.26 m above the tool; joint 6 turned by
-    # π/2 so that the two fingers spread along the panel's width, not towards it (across they came within 3–6 cm
-    # of the panel at the start), the camera 6 cm radially outward of the tool on that frame's −y. Scene scale 0.7:
-    # the arm is large (0.99 m from shoulder to tool) but its forearm stays level about 0.26 m above the tool
-    # whatever the reach, so at the goal beside the panel it passes over the panel's top edge, which stands
-    # 0.15 s above the hand. At scale 1 the forearm's capsule (4.5 cm radius) met d_s over the edge before the
-    # hand could both reach the goal and look at the inspection point (21 of 30 scripted scenes failed so, seeds
-    # 0–29; 5 of 30 at 0.8, none at 0.7 and 0.6): 0.264 − 0.15·s − 0.045 − d_s leaves 2 cm at s = 1 and 6 cm at
-    # 0.7 for the spreads of the goal and panel heights and the tilt the gaze needs. Below about 0.6 the panel
-    # stands closer to the hand than the start clearance. The arm is slow (0.63–0.84 rad/s) but not
-    # limited by it here: the scripted policy's avoid episodes end in 2.3 s of the 5 s at scale 0.7.
-    # Free-space goal box: pointing down puts the wrist 0.264 m above the tool, and the upper arm and forearm
-    # (0.41 + 0.31 m) reach it only within ~0.71 m of the shoulder (joints 10 % inside their ranges), i.e.
-    # r² + (z − 0.012)² ≤ 0.71² for the tool at radius r and height z (m). The Panda's box reaches 0.91 m
-    # there (23 of 100 scripted ReachGaze scenes failed, the goal too high and far to look down from); this
-    # one's far corner (0.5, ±0.3, 0.35) is at 0.67 m, and r ≥ 0.3 m keeps room for the folded wrist.
+    # Kinova Jaco2 j2s6s200: joints 1, 4 and 6 continuous. Home: the tool 0.45 m ahead of the base at 0.4 m,
+    # pointing down, the forearm level 0.26 m above it; joint 6 turned by π/2 so that the fingers spread along
+    # the panel's width (across, they came within 3–6 cm of the panel at the start); the camera 6 cm radially
+    # outward of the tool. Scene scale 0.7: at the goal the forearm passes over the panel's top edge, and its
+    # capsule (4.5 cm) keeps 0.264 − 0.15·s − 0.045 − d_s of room there, 2 cm at s = 1 (21 of 30 scripted scenes
+    # failed, dev seeds 0–29; 5 at 0.8, none at 0.7 and 0.6). Below about 0.6 the panel stands closer to the
+    # hand than the start clearance. Free-space goal box: with the tool down, the wrist reaches only within
+    # ~0.71 m of the shoulder; the Panda's box reaches 0.91 m there (23 of 100 ReachGaze scenes failed), this
+    # one's far corner 0.67 m.
     "kinova": RobotSpec(
         "kinova_description/robots/kinova.urdf", "j2s6s200_end_effector", srdf="kinova_description/srdf/kinova.srdf",
         setup=RobotSetup(
