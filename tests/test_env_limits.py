@@ -39,9 +39,9 @@ class SubstepReader:
         self.world, self._step = world, world.step
         self.v_max = robot.velocity_limit
         # Position limits bound the 1-DoF joints; PyBullet's state of a continuous joint is an unlimited angle.
-        joints = [j for j in robot.model.joints[1:] if j.nq == 1]
-        self.bounded = [j.idx_v for j in joints]  # their entries in PyBullet's joint states (v order)
-        limits = [j.idx_q for j in joints]
+        index = robot.bounded_q_index()
+        self.bounded = np.flatnonzero(index >= 0)  # their entries in PyBullet's joint states (v order)
+        limits = index[self.bounded]
         self.lower, self.upper = robot.lower_position_limit[limits], robot.upper_position_limit[limits]
         self.ratio = self.excess = 0.0
         self.contacts = 0
