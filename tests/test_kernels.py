@@ -479,3 +479,19 @@ def test_strict_stack_with_rank_deficient_top_level_reaches_its_least_squares_re
     x_ls = np.linalg.lstsq(A, b, rcond=None)[0]
     best = np.linalg.norm(A @ x_ls - b)
     assert np.linalg.norm(A @ out.qdd - b) == pytest.approx(best, abs=1e-6 * max(1.0, np.linalg.norm(b)))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_a_packed_state_unpacks_to_the_same_state(seed):
+    """The compiled step hands a state to Python packed in one array (K.pack_state); unpacking gives the same
+    arrays (bit for bit, C-contiguous) and flag, for empty and non-empty nullspaces and lock sets."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 9))
+    nz, m = int(rng.integers(0, n + 1)), int(rng.integers(0, 5))
+    Z = np.asfortranarray(rng.normal(size=(n, nz)))  # any layout in; C-contiguous out
+    state = K.State(rng.normal(size=n), Z, rng.normal(size=(m, n)), rng.normal(size=m), bool(seed % 2))
+    back = K.unpack_state(K.pack_state(K.State(state.x_hat, np.ascontiguousarray(Z), state.LG, state.Lh,
+                                               state.widen)))
+    for a, b in zip(state[:4], back[:4]):
+        assert a.shape == b.shape and np.array_equal(a, b) and b.flags["C_CONTIGUOUS"]
+    assert back.widen is state.widen
