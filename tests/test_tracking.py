@@ -149,10 +149,10 @@ class _Constant:
 
 
 def test_a_control_period_of_constant_acceleration_ends_where_pin_integrate_says_on_the_kinova(rng):
-    """From random moving states of the Kinova (continuous joints beyond ±π), one tracked control period of a
-    constant q̈ (10 substeps of 5 ms) ends at ``pin.integrate(q, δt v + (n+1)/(2n) δt² q̈)`` and ``v + δt q̈``: the
-    computed torque tracks the motion on the joints' circles. Measured: ≤ 2.3e-5 rad and 6e-4 rad/s for motions
-    of 1–2e-2 rad (the bounds leave about 4× margin); adding the displacement to the (cos, sin) coordinates
+    """From random moving states of the Kinova (continuous joints anywhere on their circle), one tracked control
+    period of a constant q̈ (10 substeps of 5 ms) ends at ``pin.integrate(q, δt v + (n+1)/(2n) δt² q̈)`` and ``v + δt q̈``: the
+    computed torque tracks the motion on the joints' circles. Measured: ≤ 1.6e-5 rad and 4.6e-4 rad/s for motions
+    of 1–2e-2 rad (the bounds leave 4–6× margin); adding the displacement to the (cos, sin) coordinates
     instead would be off by the motion itself."""
     from taskstack.envs.tracking import TrackedExecution
 
@@ -161,12 +161,8 @@ def test_a_control_period_of_constant_acceleration_ends_where_pin_integrate_says
     world = PyBulletWorld(robot, floor=False, time_step=0.005)
     try:
         for _ in range(6):
-            angles = rng.uniform(-3.0 * np.pi, 3.0 * np.pi, robot.nv)
-            for joint in model.joints[1:]:  # the 1-DoF joints in the middle 60 % of their range
-                if joint.nq == 1:
-                    lo, hi = model.lowerPositionLimit[joint.idx_q], model.upperPositionLimit[joint.idx_q]
-                    angles[joint.idx_v] = rng.uniform(lo + 0.2 * (hi - lo), hi - 0.2 * (hi - lo))
-            q, v = robot.configuration(angles), rng.uniform(-0.5, 0.5, robot.nv) * robot.velocity_limit
+            q = robot.random_configuration(rng, margin=0.2)  # 1-DoF joints in the middle 60 % of their range
+            v = rng.uniform(-0.5, 0.5, robot.nv) * robot.velocity_limit
             qdd = rng.uniform(-5.0, 5.0, robot.nv)
             execution = TrackedExecution(_Constant(qdd), world, control_dt=dt)
             world.reset(q, v)
