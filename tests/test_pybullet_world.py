@@ -28,11 +28,9 @@ def kinova():
 def _kinova_angles(robot, rng) -> np.ndarray:
     """Random joint angles (rad, shape (nv,)): continuous joints in [−3π, 3π] (beyond ±π, where the (cos, sin)
     pair wraps), the others in the middle 60 % of their URDF range."""
-    angles = rng.uniform(-3.0 * np.pi, 3.0 * np.pi, robot.nv)
-    for joint in robot.model.joints[1:]:
-        if joint.nq == 1:
-            lo, hi = robot.lower_position_limit[joint.idx_q], robot.upper_position_limit[joint.idx_q]
-            angles[joint.idx_v] = rng.uniform(lo + 0.2 * (hi - lo), hi - 0.2 * (hi - lo))
+    angles = robot.angles(robot.random_configuration(rng, margin=0.2))
+    continuous = robot.bounded_q_index() < 0
+    angles[continuous] = rng.uniform(-3.0 * np.pi, 3.0 * np.pi, int(continuous.sum()))
     return angles
 
 
