@@ -542,3 +542,35 @@ def test_controller_step_returns_the_soft_optimum(ur5):
     H += eps * mu**2 * np.eye(6)
     assert out.ok
     np.testing.assert_allclose(out.qdd, np.linalg.solve(H, rhs), atol=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_active_row_qr_extended_row_by_row_equals_the_qr_from_scratch_to_the_bit(seed):
+    """The dual active set factors the active rows incrementally: after an added row only the new column
+    is reflected. That must be the same arithmetic as a factorization from scratch (the solver's answers,
+    and every seeded rollout, stay bit-identical), and both must be a QR of the active rows."""
+    from taskstack.solvers._dual_active_set import _active_qr
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 9))
+    p = int(rng.integers(n, 3 * n))
+    G = rng.normal(size=(p, n)) * rng.choice([1e-3, 1.0, 1e3], size=(p, 1))
+    na = int(rng.integers(1, n + 1))
+    active = rng.permutation(p)[:n].astype(np.int64)
+
+    def workspace():
+        return np.eye(n), np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n)), np.zeros(n)
+
+    Q0, R0, A0, V0, vv0 = workspace()
+    ok0, done0 = _active_qr(G, active, na, Q0, R0, A0, V0, vv0, 0)
+    Q1, R1, A1, V1, vv1 = workspace()
+    done = 0
+    for k in range(1, na + 1):  # one row at a time, as the solver adds them
+        ok1, done = _active_qr(G, active, k, Q1, R1, A1, V1, vv1, done)
+    assert ok0 and ok1 and done0 == done == na
+    assert np.array_equal(Q0, Q1) and np.array_equal(R0[:na, :na], R1[:na, :na])
+    # and it is a QR of the active rows: G_Aᵀ = Q [R; 0], Q orthogonal
+    full = np.zeros((n, na))
+    full[:na] = R0[:na, :na]
+    np.testing.assert_allclose(Q0 @ full, G[active[:na]].T, atol=1e-12 * np.abs(G).max())
+    np.testing.assert_allclose(Q0.T @ Q0, np.eye(n), atol=1e-12)

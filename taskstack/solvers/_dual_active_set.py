@@ -16,7 +16,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .._linalg import accumulate_reflector, backward, cholesky, forward, householder, reflect_columns
+from .._linalg import accumulate_reflector, backward, cholesky, forward, householder
 
 #: Relative size of a Farkas gap ``h_q − Σ r_a h_a`` (against the sum of its terms' magnitudes) below
 #: which it is rounding, not a certificate of infeasibility.
@@ -62,34 +62,54 @@ def _farkas_holds(C, src, sgn, bnd, scl, active, na, r, q):
 
 
 @njit(cache=True, nogil=True)
-def _active_qr(G, active, na, Q, R):
+def _reflect_column(A, k, j, v, vv):
+    """``A[k:, j] ← (I − 2vvᵀ/vᵀv) A[k:, j]`` for one column j (the arithmetic of ``reflect_columns``)."""
+    s = 0.0
+    for i in range(k, A.shape[0]):
+        s += v[i] * A[i, j]
+    s *= 2.0 / vv
+    for i in range(k, A.shape[0]):
+        A[i, j] -= s * v[i]
+
+
+@njit(cache=True, nogil=True)
+def _active_qr(G, active, na, Q, R, A, V, vvs, done):
     """Householder QR of the active rows as columns, ``G_Aᵀ = Q [R; 0]``: Q (n, n) orthogonal, R (na, na)
-    upper triangular, both written in place. Returns False if R has a pivot below 1e-12 (the active rows
-    lost independence)."""
+    upper triangular, both written in place.
+
+    The first ``done`` active rows were factored by an earlier call with the same leading rows (their
+    reflected columns in ``A``, reflectors in ``V`` and ``vvs``, Q their product): only the rows from
+    ``done`` on are factored now, each reflected by the stored reflectors in order and then by its own —
+    the operations, in the order, of a factorization from scratch, so the result is the same to the bit.
+    ``done = 0`` starts from scratch. Returns ``(ok, na)``: ok False if R has a pivot below 1e-12 (the
+    active rows lost independence), and how many rows are factored now."""
     n = G.shape[1]
-    A = np.zeros((n, na))
-    for a in range(na):
+    if done == 0:
+        for i in range(n):
+            for j in range(n):
+                Q[i, j] = 1.0 if i == j else 0.0
+    for c in range(done, na):
         for j in range(n):
-            A[j, a] = G[active[a], j]
-    for i in range(n):
-        for j in range(n):
-            Q[i, j] = 1.0 if i == j else 0.0
-    v = np.zeros(n)
-    for k in range(na):
+            A[j, c] = G[active[c], j]
+        for k in range(c):
+            if vvs[k] > 0.0:
+                _reflect_column(A, k, c, V[k], vvs[k])
         norm = 0.0
-        for i in range(k, n):
-            norm += A[i, k] * A[i, k]
+        for i in range(c, n):
+            norm += A[i, c] * A[i, c]
         norm = math.sqrt(norm)
         if not norm > 1e-12:
-            return False
-        vv = householder(A, k, norm, v)
+            return False, 0
+        v = V[c]
+        vv = householder(A, c, norm, v)
+        vvs[c] = vv
         if vv > 0.0:
-            reflect_columns(A, k, k, v, vv)
-            accumulate_reflector(Q, k, v, vv)
+            _reflect_column(A, c, c, v, vv)
+            accumulate_reflector(Q, c, v, vv)
     for i in range(na):
         for j in range(na):
             R[i, j] = A[i, j] if j >= i else 0.0
-    return True
+    return True, na
 
 
 @njit(cache=True, nogil=True)
@@ -213,6 +233,10 @@ def dual_active_set(L, x0, C, lower, upper, big, max_iter):
     z = np.zeros(n)
     Q = np.eye(n)
     R = np.zeros((n, n))
+    A = np.zeros((n, n))  # the QR's workspace (_active_qr): reflected columns, reflectors, their vᵀv
+    V = np.zeros((n, n))
+    vvs = np.zeros(n)
+    done = np.int64(0)  # active rows factored in A, V, Q (a drop starts the factorization again)
     rhs = np.zeros(n)
     gq = np.zeros(n)
     iterations = 0
@@ -235,7 +259,8 @@ def dual_active_set(L, x0, C, lower, upper, big, max_iter):
                 return QP_MAX_ITERATIONS, np.zeros(n), np.zeros(m), iterations
             # Row q split on the active rows by a QR of them (never their Gram matrix: cond is not squared):
             # G_qᵀ = G_Aᵀ r + z with z orthogonal to every active row.
-            if not _active_qr(G, active, na, Q, R):
+            ok, done = _active_qr(G, active, na, Q, R, A, V, vvs, done)
+            if not ok:
                 return QP_NUMERICAL, np.zeros(n), np.zeros(m), iterations  # active rows lost independence
             for j in range(n):
                 gq[j] = G[q, j]
@@ -289,12 +314,13 @@ def dual_active_set(L, x0, C, lower, upper, big, max_iter):
             for a in range(block, na - 1):
                 active[a] = active[a + 1]
             na -= 1
+            done = np.int64(0)
     backward(L, u, tmp)
     x = x0 + tmp
     if na:
         # Iterative refinement on the active rows, measured on the original rows: the least-norm u-step
         # Δu = G_Aᵀ (G_A G_Aᵀ)⁻¹ res = Q₁ R⁻ᵀ res that closes their residuals res.
-        if _active_qr(G, active, na, Q, R):
+        if _active_qr(G, active, na, Q, R, A, V, vvs, done)[0]:
             for _refine in range(2):
                 for a in range(na):
                     ka = active[a]

@@ -199,86 +199,107 @@ def _objective(M, r, state, eps, mu):
 
 
 @njit(cache=True, nogil=True)
-def _rows_on_z(C, lower, upper, state, big, n):
-    """Rows ``lower ≤ C x ≤ upper`` on z (padded to n columns): widened within tolerance, constant rows
-    dropped. Returns ``(rows, lo, hi, feasible)``; ``feasible`` False if a constant row cannot hold."""
+def _put_rows(C, lower, upper, has_lower, state, big, rows, lo, hi, count):
+    """Write the rows ``lower ≤ C x ≤ upper`` on z into ``rows, lo, hi`` from index ``count`` on (``rows``
+    zero there; a dropped row leaves its slot zero): widened within tolerance, constant rows dropped
+    (module docstring). ``has_lower`` False: every lower side is −∞ (``lower`` is not read).
+
+    Returns ``(count, feasible)``: the next free index, and False if a constant row cannot hold.
+    """
     Z, x_hat = state.Z, state.x_hat
-    m = C.shape[0]
     nz = Z.shape[1]
-    CZ = matmul(C, Z)
-    keep = np.zeros(m, dtype=np.bool_)
-    lo = np.empty(m)
-    hi = np.empty(m)
     feasible = True
-    count = 0
-    for i in range(m):
+    for i in range(C.shape[0]):
         s = 0.0
         mag = 0.0
         cmax = 0.0
-        for j in range(C.shape[1]):
-            s += C[i, j] * x_hat[j]
-            mag += abs(C[i, j] * x_hat[j])
-            cmax = max(cmax, abs(C[i, j]))
+        for k in range(C.shape[1]):
+            c = C[i, k]
+            s += c * x_hat[k]
+            mag += abs(c * x_hat[k])
+            cmax = max(cmax, abs(c))
+            if c != 0.0:  # row i of C Z, summed in the order of matmul
+                for j in range(nz):
+                    rows[count, j] += c * Z[k, j]
         czmax = 0.0
         for j in range(nz):
-            czmax = max(czmax, abs(CZ[i, j]))
-        l_i = lower[i] - s if lower[i] > -big else -np.inf
+            czmax = max(czmax, abs(rows[count, j]))
+        low = lower[i] if has_lower else -np.inf
+        l_i = low - s if low > -big else -np.inf
         u_i = upper[i] - s if upper[i] < big else np.inf
         if state.widen:  # the certificate's row size at x̂, with the side's own bound
-            if 0.0 < l_i <= TOLERANCE * (mag + abs(lower[i]) + cmax):
+            if 0.0 < l_i <= TOLERANCE * (mag + abs(low) + cmax):
                 l_i = 0.0
             if 0.0 > u_i >= -TOLERANCE * (mag + abs(upper[i]) + cmax):
                 u_i = 0.0
         if not czmax > _CONSTANT_ROW * cmax:
             if l_i > 0.0 or u_i < 0.0:
                 feasible = False
+            for j in range(nz):
+                rows[count, j] = 0.0
             continue
         if czmax <= TOLERANCE * cmax:  # z moves the row below the certificate's resolution: give it that room
-            l_i -= TOLERANCE * (mag + abs(lower[i]) + cmax)
+            l_i -= TOLERANCE * (mag + abs(low) + cmax)
             u_i += TOLERANCE * (mag + abs(upper[i]) + cmax)
-        keep[i] = True
-        lo[i] = l_i
-        hi[i] = u_i
+        lo[count] = l_i
+        hi[count] = u_i
         count += 1
-    rows = np.zeros((count, n))
-    lo_k = np.empty(count)
-    hi_k = np.empty(count)
-    k = 0
-    for i in range(m):
-        if keep[i]:
-            for j in range(nz):
-                rows[k, j] = CZ[i, j]
-            lo_k[k] = lo[i]
-            hi_k[k] = hi[i]
-            k += 1
-    return rows, lo_k, hi_k, feasible
+    return count, feasible
+
+
+@njit(cache=True, nogil=True)
+def _trimmed(rows, lo, hi, count):
+    """The first ``count`` rows and bounds (the arrays themselves if they hold no more)."""
+    if count == rows.shape[0]:
+        return rows, lo, hi
+    return rows[:count].copy(), lo[:count].copy(), hi[:count].copy()
+
+
+@njit(cache=True, nogil=True)
+def _rows_on_z(C, lower, upper, state, big, n):
+    """Rows ``lower ≤ C x ≤ upper`` on z (padded to n columns): widened within tolerance, constant rows
+    dropped. Returns ``(rows, lo, hi, feasible)``; ``feasible`` False if a constant row cannot hold."""
+    m = C.shape[0]
+    rows = np.zeros((m, n))
+    lo = np.empty(m)
+    hi = np.empty(m)
+    count, feasible = _put_rows(C, lower, upper, True, state, big, rows, lo, hi, 0)
+    rows, lo, hi = _trimmed(rows, lo, hi, count)
+    return rows, lo, hi, feasible
 
 
 @njit(cache=True, nogil=True)
 def _stage_rows(hard, own_G, own_h, own_c, state, stage, big, n):
-    """Every row of a stage's QP on ``y = (z, σ)``: hard rows, locks, the level's own rows."""
-    nz = state.Z.shape[1]
+    """Every row of a stage's QP on ``y = (z, σ)``: hard rows, locks, the level's own rows, written into
+    one array (no intermediate per-block arrays)."""
+    Z, x_hat = state.Z, state.x_hat
+    nz = Z.shape[1]
     ms = own_G.shape[0]
-    R1, l1, u1, ok1 = _rows_on_z(hard.C, hard.lower, hard.upper, state, big, n)
-    R2, l2, u2, ok2 = _rows_on_z(state.LG, np.full(state.LG.shape[0], -np.inf), state.Lh, state, big, n)
-    if stage == SLACK:
-        GZ = matmul(own_G, state.Z)
-        Gx = matvec(own_G, state.x_hat)
-        R3 = np.zeros((ms, n))
-        l3 = np.full(ms, -np.inf)
-        u3 = np.empty(ms)
+    total = hard.C.shape[0] + state.LG.shape[0] + ms
+    rows = np.zeros((total, n))
+    lo = np.empty(total)
+    hi = np.empty(total)
+    count, ok1 = _put_rows(hard.C, hard.lower, hard.upper, True, state, big, rows, lo, hi, 0)
+    count, ok2 = _put_rows(state.LG, state.Lh, state.Lh, False, state, big, rows, lo, hi, count)
+    ok3 = True
+    if stage == SLACK:  # G x − c ⊙ σ ≤ h on (z, σ)
         for i in range(ms):
-            for j in range(nz):
-                R3[i, j] = GZ[i, j]
-            R3[i, nz + i] = -own_c[i]
-            u3[i] = own_h[i] - Gx[i]
-        ok3 = True
+            s = 0.0
+            for k in range(own_G.shape[1]):
+                s += own_G[i, k] * x_hat[k]
+            for k in range(own_G.shape[1]):
+                a = own_G[i, k]
+                if a != 0.0:
+                    for j in range(nz):
+                        rows[count, j] += a * Z[k, j]
+            rows[count, nz + i] = -own_c[i]
+            lo[count] = -np.inf
+            hi[count] = own_h[i] - s
+            count += 1
     else:
-        R3, l3, u3, ok3 = _rows_on_z(own_G, np.full(ms, -np.inf), own_h, state, big, n)
-    ok = ok1 and ok2 and ok3
-    if R2.shape[0] == 0 and R3.shape[0] == 0:
-        return R1, l1, u1, ok
-    return np.concatenate((R1, R2, R3)), np.concatenate((l1, l2, l3)), np.concatenate((u1, u2, u3)), ok
+        count, ok3 = _put_rows(own_G, own_h, own_h, False, state, big, rows, lo, hi, count)
+    rows, lo, hi = _trimmed(rows, lo, hi, count)
+    return rows, lo, hi, ok1 and ok2 and ok3
 
 
 class _Stage(NamedTuple):
