@@ -633,7 +633,7 @@ def project_onto_box(x, lower, upper, n_box):
 @njit(cache=True, nogil=True)
 def run(B, r, G, h, w, C, lower, upper, layout, eps, rank_tol, big, max_iter, compiled,
         x_hat, Z, LG, Lh, widen, k_from, stage_from, report, slack, box_lower, box_upper, n_box, RB, Rr, level_rows,
-        squared):
+        squared, own_level, level_slack):
     """Levels ``k_from, …`` (level ``k_from`` from stage ``stage_from``), each posed, solved by the compiled
     dual active set (if ``compiled``), certified and applied, until one needs another method; then, once every
     level is done, the projection onto the box rows and each level's squared residual.
@@ -656,6 +656,8 @@ def run(B, r, G, h, w, C, lower, upper, layout, eps, rank_tol, big, max_iter, co
         RB, Rr, level_rows: The rows whose residuals are reported, per reported level k the row bounds
             ``level_rows[k]`` (the stack's levels: in soft mode they are not the one merged level).
         squared: (K',) written: ``‖RB_k q̈ − Rr_k‖²`` per reported level at the projected q̈ (once done).
+        own_level, level_slack: Each own row's reported level, and (K',) written once done: per reported
+            level the largest slack of its own rows (0 without rows).
 
     Returns:
         ``(k, stage, x, violation, rounding, state)``: the first level not finished and the stage whose QP it
@@ -735,6 +737,10 @@ def run(B, r, G, h, w, C, lower, upper, layout, eps, rank_tol, big, max_iter, co
                 e += RB[i, c] * x[c]
             total += e * e
         squared[j] = total
+    for j in range(level_slack.shape[0]):
+        level_slack[j] = 0.0
+    for i in range(own_level.shape[0]):
+        level_slack[own_level[i]] = max(level_slack[own_level[i]], slack[i])
     return k, stage, x, violation, rounding, np.empty((0, n + 1))
 
 

@@ -141,7 +141,7 @@ class _Outcome:
     arrays leave the step only as copies (``tolist``, the per-level slack). Three allocations and the
     record's construction cost a few µs a step."""
 
-    __slots__ = ("x", "violation", "rounding", "report", "slack", "squared", "external")
+    __slots__ = ("x", "violation", "rounding", "report", "slack", "squared", "level_slack", "external")
     x: np.ndarray | None
     violation: float
     rounding: bool
@@ -151,6 +151,7 @@ class _Outcome:
         self.report = np.zeros((3, n_levels), dtype=np.int64)
         self.slack = np.zeros(n_own)
         self.squared = np.empty(n_reported)  # written for every reported level before it is read
+        self.level_slack = np.empty(n_reported)  # the same
         self.reset()
 
     def reset(self) -> "_Outcome":
@@ -223,6 +224,7 @@ class TaskStack:
         self._layouts: dict[tuple, _Layout] = {}
         self._soft_layouts: dict[int, np.ndarray] = {}
         self._unit_level_weights = all(w == 1.0 for w in self.level_weights)
+        self._no_inequalities = not any(lvl.inequalities for lvl in self.levels)  # no level has own rows
         self._no_rows = np.zeros((0, self.nv))
         self._no_own = (self._no_rows, _EMPTY, True)  # a level without inequality terms (never written)
         self._no_hard = K.HardRows(self._no_rows, _EMPTY, _EMPTY)
@@ -449,8 +451,9 @@ class TaskStack:
                 if not ok:  # a non-finite level is left out; the others are solved
                     B[sl] = 0.0
                     r[sl] = 0.0
-        parts = [(o[0], o[1], w, k) for k, (o, w, ok) in enumerate(zip(own, self.level_weights, finite))
-                 if ok and w > 0.0 and o[0].shape[0]]
+        parts = [] if self._no_inequalities else \
+            [(o[0], o[1], w, k) for k, (o, w, ok) in enumerate(zip(own, self.level_weights, finite))
+             if ok and w > 0.0 and o[0].shape[0]]
         if not parts:
             layout = self._soft_layouts.get(B.shape[0])
             if layout is None:
@@ -483,7 +486,8 @@ class TaskStack:
             k, stage, x, violation, rounding, packed = K.run(
                 problem.B, problem.r, problem.G, problem.h, problem.w, hard.C, hard.lower, hard.upper, layout,
                 self.epsilon, self.rank_tol, INF, self._max_iter, compiled, x_hat, Z, LG, Lh, widen, k, stage,
-                out.report, out.slack, box_lo, box_hi, n_box, self._B, self._r, self._level_rows, out.squared)
+                out.report, out.slack, box_lo, box_hi, n_box, self._B, self._r, self._level_rows, out.squared,
+                problem.own_level, out.level_slack)
             if k == n_levels:
                 out.x, out.violation, out.rounding = x, violation, rounding
                 return out
@@ -544,12 +548,7 @@ class TaskStack:
     def _output(self, step: "_Step", out: "_Outcome") -> StackOutput:
         """The step's :class:`StackOutput`: a :class:`LevelReport` per level from the compiled report and the
         external results, the statistics counted."""
-        n_levels = len(self.levels)
-        level_slack = [0.0] * n_levels
-        if out.slack.size:
-            per_level = np.zeros(n_levels)
-            np.maximum.at(per_level, step.problem.own_level, out.slack)
-            level_slack = per_level.tolist()
+        level_slack = out.level_slack.tolist()
         sq = out.squared.tolist()
         codes, method_codes, free = out.report.tolist()
         strict = step.mode == "strict"
