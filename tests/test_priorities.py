@@ -656,3 +656,54 @@ def test_contradictory_rows_of_one_level_share_the_least_squares_slack_and_are_l
     assert out.levels[0].slack == pytest.approx(1.0, abs=1e-6)
     assert out.qdd[0] == pytest.approx(0.0, abs=1e-6)
     assert out.qdd[1] == pytest.approx(3.0, rel=1e-5)
+
+
+class _Settable(FixedTask):
+    """A fixed task whose rows the test replaces between steps (same shape)."""
+
+    def set(self, A, b):
+        self.A[:] = A
+        self.b[:] = b
+
+
+@pytest.mark.parametrize("mode", ["strict", "soft"])
+@pytest.mark.parametrize("seed", range(12))
+def test_a_reused_stack_reports_each_step_as_a_new_stack_would(mode, seed):
+    """A stack keeps one record per problem shape and reuses it from step to step; nothing of one step may
+    reach the next: after steps with skipped (non-finite), infeasible and slack-taking levels, every step's
+    q̈ and level reports equal those of a stack built for that step alone."""
+    rng = np.random.default_rng(seed)
+    nv = 5
+    task1 = _Settable(rng.normal(size=(3, nv)), rng.normal(size=3), name="t1")
+    rows1 = FixedRows(rng.normal(size=(2, nv)), np.full(2, -np.inf), rng.normal(size=2), name="rows1")
+    task2 = _Settable(rng.normal(size=(4, nv)), rng.normal(size=4), name="t2")
+    hard = FixedRows(np.eye(nv), np.full(nv, -3.0), np.full(nv, 3.0), name="box")
+
+    def build():
+        return ts.TaskStack(FakeRobot(nv), [ts.Level([task1], inequalities=[rows1]), [task2]], hard=[hard],
+                            mode=mode)
+
+    reused = build()
+    for step in range(8):
+        A1, b1 = rng.normal(size=(3, nv)), rng.normal(size=3) * 10.0 ** rng.integers(-1, 3)
+        A2, b2 = rng.normal(size=(4, nv)), rng.normal(size=4)
+        kind = rng.integers(4)
+        if kind == 0:
+            b2[1] = np.nan  # level 2 skipped
+        elif kind == 3:
+            b1[0] = np.nan  # level 1 skipped: its rows' slack must not be the last step's
+        elif kind == 1:  # level 1's rows cannot hold with the box: it takes slack
+            rows1.rows = ts.LinearInequality(np.vstack([np.eye(nv)[0], -np.eye(nv)[0]]), np.full(2, -np.inf),
+                                             np.array([-4.0, -4.0]))
+        else:
+            rows1.rows = ts.LinearInequality(rng.normal(size=(2, nv)), np.full(2, -np.inf), rng.normal(size=2))
+        task1.set(A1, b1)
+        task2.set(A2, b2)
+        got = reused.solve(NO_KINEMATICS)
+        want = build().solve(NO_KINEMATICS)
+        np.testing.assert_array_equal(got.qdd, want.qdd)
+        assert got.status == want.status
+        for g, w in zip(got.levels, want.levels):
+            assert (g.name, g.status, g.method, g.free_dof, g.fallbacks) == (w.name, w.status, w.method, w.free_dof,
+                                                                             w.fallbacks)
+            np.testing.assert_array_equal([g.residual, g.slack, g.cost], [w.residual, w.slack, w.cost])

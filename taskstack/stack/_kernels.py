@@ -650,8 +650,9 @@ def run(B, r, G, h, w, C, lower, upper, layout, eps, rank_tol, big, max_iter, co
         eps, rank_tol, big, max_iter, compiled: :class:`Settings`.
         x_hat, Z, LG, Lh, widen: :class:`State` after the levels above ``k_from``.
         k_from, stage_from: Where to start.
-        report: (3, K) int64, rows code, method, free dimension (written).
-        slack: Per own row, its slack (written).
+        report: (3, K) int64, rows code, method, free dimension (written; zeroed first by the step's first
+            call, ``k_from`` 0 at level 0's entry stage).
+        slack: Per own row, its slack (written; zeroed with ``report``).
         box_lower, box_upper, n_box: The hard box rows' bounds (0 entries: none) and how many terms made them.
         RB, Rr, level_rows: The rows whose residuals are reported, per reported level k the row bounds
             ``level_rows[k]`` (the stack's levels: in soft mode they are not the one merged level).
@@ -667,6 +668,9 @@ def run(B, r, G, h, w, C, lower, upper, layout, eps, rank_tol, big, max_iter, co
         the call about 0.7 µs to hand to Python, and the state is needed only when a level goes to another
         method).
     """
+    if k_from == 0 and stage_from == layout[0, L_ENTRY]:  # the step's first call: a clean report
+        report[:] = 0
+        slack[:] = 0.0
     tasks = TaskRows(B, r, layout[:, L_TASK_START].copy(), layout[:, L_TASK_STOP].copy())
     own = OwnRows(G, h, w, layout[:, L_OWN_START].copy(), layout[:, L_OWN_STOP].copy())
     hard = HardRows(C, lower, upper)

@@ -155,11 +155,10 @@ class _Outcome:
         self.reset()
 
     def reset(self) -> "_Outcome":
-        """Clear the record for a new step (report and slack zero, no solution, no external result)."""
+        """Clear the record for a new step: no solution, no external result (the step's first compiled call
+        zeroes ``report`` and ``slack``, :func:`~taskstack.stack._kernels.run`)."""
         self.x = None
         self.violation, self.rounding = 0.0, True
-        self.report.fill(0)
-        self.slack.fill(0.0)
         self.external = None
         return self
 
@@ -289,13 +288,15 @@ class TaskStack:
         """
         mode = self.mode if mode is None else self._check_mode(mode)
         self.statistics.steps += 1
-        cache = {} if term_cache is None else term_cache
-
-        def computed(term_object):
-            out = cache.get(id(term_object))
-            if out is None:
-                out = cache[id(term_object)] = term_object.compute(kin)
-            return out
+        if term_cache is None:
+            def computed(term_object):
+                return term_object.compute(kin)
+        else:
+            def computed(term_object):
+                out = term_cache.get(id(term_object))
+                if out is None:
+                    out = term_cache[id(term_object)] = term_object.compute(kin)
+                return out
 
         terms: dict[str, LeastSquaresTerm] = {}
         ineqs: dict[str, LinearInequality] = {}
