@@ -581,6 +581,18 @@ def inequality_rows_finite(C, lower, upper):
 
 
 @njit(cache=True, nogil=True)
+def rows_finite(B, r):
+    """True if every entry of ``B`` and ``r`` is finite (one scalar back: the common case's check)."""
+    for i in range(B.shape[0]):
+        if not math.isfinite(r[i]):
+            return False
+        for j in range(B.shape[1]):
+            if not math.isfinite(B[i, j]):
+                return False
+    return True
+
+
+@njit(cache=True, nogil=True)
 def level_rows_finite(B, r, starts, stops):
     """Per level k: every entry of ``B[starts[k]:stops[k]]`` and ``r[starts[k]:stops[k]]`` is finite."""
     K = starts.shape[0]

@@ -223,7 +223,8 @@ class TaskStack:
         self._layouts: dict[tuple, _Layout] = {}
         self._soft_layouts: dict[int, np.ndarray] = {}
         self._unit_level_weights = all(w == 1.0 for w in self.level_weights)
-        self._no_inequalities = not any(lvl.inequalities for lvl in self.levels)  # no level has own rows
+        self._ineq_levels = [k for k, lvl in enumerate(self.levels) if lvl.inequalities]  # levels with own rows
+        self._no_inequalities = not self._ineq_levels
         self._no_rows = np.zeros((0, self.nv))
         self._no_own = (self._no_rows, _EMPTY, True)  # a level without inequality terms (never written)
         self._no_hard = K.HardRows(self._no_rows, _EMPTY, _EMPTY)
@@ -310,16 +311,21 @@ class TaskStack:
         if not self._fill_rows(terms_by_level):  # a task changed its row count: lay the buffer out again
             self._plan(terms_by_level)
             self._fill_rows(terms_by_level)
-        own = [self._own_rows(lvl, computed, ineqs) for lvl in self.levels]
+        own = [self._no_own] * len(self.levels)
+        for k in self._ineq_levels:
+            own[k] = self._own_rows(self.levels[k], computed, ineqs)
         hard, box = self._hard_rows(computed, ineqs)
         if hard.C.shape[0] and not K.inequality_rows_finite(hard.C, hard.lower, hard.upper):
             # Safety rows are unknown: nothing can be trusted, every level reports it.
             nan = SolveStatus.NON_FINITE_INPUT
             reports = [LevelReport(level_name(lvl), nan, math.nan, 0.0, math.nan, 0) for lvl in self.levels]
             return StackOutput(np.zeros(self.nv), nan, reports, terms, ineqs, mode)
-        finite = K.level_rows_finite(self._B, self._r, self._level_starts, self._level_stops).tolist()
-        for k, rows in enumerate(own):
-            if not rows[2]:
+        if K.rows_finite(self._B, self._r):
+            finite = [True] * len(own)
+        else:
+            finite = K.level_rows_finite(self._B, self._r, self._level_starts, self._level_stops).tolist()
+        for k in self._ineq_levels:
+            if not own[k][2]:
                 finite[k] = False
         problem = self._strict_problem(own, hard, finite) if mode == "strict" else \
             self._soft_problem(own, hard, finite)
