@@ -27,15 +27,23 @@ def _is_array_like(value) -> bool:
 
 
 _FLOAT64 = np.dtype(np.float64)  # NumPy's one native float64 dtype object (a byte-swapped one is another)
+_ONES: dict[int, np.ndarray] = {}
+
+
+def _ones(n: int) -> np.ndarray:
+    ones = _ONES.get(n)
+    if ones is None:
+        ones = _ONES[n] = np.ones(n)
+    return ones
 
 
 def as_array(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
     """Return ``value`` as a finite float array of exactly ``shape`` (always a copy)."""
-    # Fast path for the hot loop: a native float64 array of the right shape whose ‖x‖² (a vector) or sum is
-    # finite — a NaN or inf anywhere makes it non-finite; a finite array whose ‖x‖² overflows takes the full
-    # check below. One dot is a third of ndarray.sum's overhead.
+    # Fast path for the hot loop: a native float64 array of the right shape whose sum is finite (a NaN or inf
+    # anywhere makes the sum non-finite; a finite array whose sum overflows takes the full check below). A
+    # vector's sum is one dot with ones, a third of ndarray.sum's overhead.
     if type(value) is np.ndarray and value.dtype is _FLOAT64 and value.shape == shape and math.isfinite(
-            value.dot(value) if len(shape) == 1 else value.sum()):
+            value.dot(_ones(shape[0])) if len(shape) == 1 else value.sum()):
         return value.copy()
     try:
         arr = np.array(value, dtype=float)

@@ -398,3 +398,24 @@ def test_an_unknown_command_is_refused_at_the_call(ur5):
     assert ctrl.step(q, q).phase == "a"
     ctrl.command("go")
     assert ctrl.step(q, q).phase == "b"
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_vector_check_refuses_every_non_finite_entry_and_accepts_huge_finite_ones(seed):
+    """The hot-loop check of q and v (``as_vector``'s fast path tests the sum): a NaN or ±inf at any position is
+    refused with the parameter's name; huge finite entries are accepted, and the result is always a copy."""
+    from taskstack._validation import as_vector
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 12))
+    x = rng.normal(size=n) * 10.0 ** rng.integers(-3, 3)
+    got = as_vector("q", x, n)
+    assert np.array_equal(got, x) and got is not x
+    huge = x.copy()
+    huge[rng.integers(n)] = 1e300 * rng.choice([-1.0, 1.0])
+    assert np.array_equal(as_vector("q", huge, n), huge)
+    for bad in (np.nan, np.inf, -np.inf):
+        y = x.copy()
+        y[rng.integers(n)] = bad
+        with pytest.raises(ts.InvalidParameterError, match="q must be finite"):
+            as_vector("q", y, n)
