@@ -222,6 +222,7 @@ class TaskStack:
         self._B: np.ndarray | None = None  # weighted task rows of every level, laid out by _plan
         self._layouts: dict[tuple, _Layout] = {}
         self._soft_layouts: dict[int, np.ndarray] = {}
+        self._soft_problem_cache: _Problem | None = None  # a soft stack without inequality or hard terms
         self._unit_level_weights = all(w == 1.0 for w in self.level_weights)
         self._ineq_levels = [k for k, lvl in enumerate(self.levels) if lvl.inequalities]  # levels with own rows
         self._no_inequalities = not self._ineq_levels
@@ -451,6 +452,12 @@ class TaskStack:
     def _soft_problem(self, own, hard, finite) -> _Problem:
         """The soft QP as one level: rows √w_k (task rows of level k); own rows with slack weight w_k."""
         B, r = self._task_rows()  # if every √w_k = 1: the rows as they are (the kernel does not write into them)
+        if self._no_inequalities and not self.hard and self._unit_level_weights and all(finite):
+            cached = self._soft_problem_cache  # the same rows every step: built once per layout of B
+            if cached is None or cached.B is not B:
+                cached = self._soft_problem_cache = _Problem(B, r, self._no_rows, _EMPTY, _EMPTY, self._no_hard,
+                                                             self._soft_layout(B.shape[0]), _NO_LEVELS)
+            return cached
         if not (self._unit_level_weights and all(finite)):
             B = B * self._sqrt_level_weight[:, None]
             r = r * self._sqrt_level_weight
@@ -462,17 +469,20 @@ class TaskStack:
             [(o[0], o[1], w, k) for k, (o, w, ok) in enumerate(zip(own, self.level_weights, finite))
              if ok and w > 0.0 and o[0].shape[0]]
         if not parts:
-            layout = self._soft_layouts.get(B.shape[0])
-            if layout is None:
-                layout = self._soft_layouts[B.shape[0]] = np.array([[0, B.shape[0], 0, 0, 1, K.HARD, 0]],
-                                                                   dtype=np.int64)
-            return _Problem(B, r, self._no_rows, _EMPTY, _EMPTY, hard, layout, _NO_LEVELS)
+            return _Problem(B, r, self._no_rows, _EMPTY, _EMPTY, hard, self._soft_layout(B.shape[0]), _NO_LEVELS)
         G = np.vstack([p[0] for p in parts])
         h = np.concatenate([p[1] for p in parts])
         w = np.concatenate([np.full(p[0].shape[0], p[2]) for p in parts])
         own_level = np.concatenate([np.full(p[0].shape[0], p[3]) for p in parts])
         layout = np.array([[0, B.shape[0], 0, G.shape[0], 1, K.SLACK, 0]], dtype=np.int64)
         return _Problem(B, r, G, h, w, hard, layout, own_level)
+
+    def _soft_layout(self, m: int) -> np.ndarray:
+        """The layout of the soft QP's one level without own rows, for m task rows (cached)."""
+        layout = self._soft_layouts.get(m)
+        if layout is None:
+            layout = self._soft_layouts[m] = np.array([[0, m, 0, 0, 1, K.HARD, 0]], dtype=np.int64)
+        return layout
 
     # ----------------------------------------------------------- the level loop
     def _run(self, step: "_Step") -> "_Outcome":
