@@ -113,11 +113,10 @@ def _active_qr(G, active, na, Q, R, A, V, vvs, done):
 
 
 @njit(cache=True, nogil=True)
-def _split(Q, R, na, gq, r, z):
+def _split(Q, R, na, gq, r, z, w):
     """Row q against the active rows: ``r = R⁻¹ (Qᵀ g_q)[:na]`` (its coefficients on them) and
-    ``z = Q[:, na:] (Qᵀ g_q)[na:]`` (its part orthogonal to them); returns ``‖z‖²``."""
+    ``z = Q[:, na:] (Qᵀ g_q)[na:]`` (its part orthogonal to them), with ``w`` (n,) as workspace; returns ``‖z‖²``."""
     n = Q.shape[0]
-    w = np.zeros(n)
     for j in range(n):
         s = 0.0
         for i in range(n):
@@ -177,20 +176,26 @@ def dual_active_set(L, x0, C, lower, upper, big, max_iter):
     """
     n = L.shape[0]
     m = C.shape[0]
-    tmp = np.zeros(n)
     p = 0
     for i in range(m):
         if lower[i] > -big:
             p += 1
         if upper[i] < big:
             p += 1
+    # Few allocations, many views (an allocation costs about as much as a pass over a small row set):
+    # per one-sided row its h, sign, bound, scale and multiplier; per coordinate nine work vectors;
+    # four (n, n) matrices (Q, R and the QR's workspace).
     G = np.zeros((p, n))
-    h = np.zeros(p)
-    src = np.zeros(p, dtype=np.int64)  # row of C, sign and bound of each one-sided row
-    sgn = np.zeros(p)
-    bnd = np.zeros(p)
-    scl = np.zeros(p)
-    row = np.zeros(n)
+    per_row = np.zeros((5, p))
+    h, sgn, bnd, scl, lam = per_row[0], per_row[1], per_row[2], per_row[3], per_row[4]
+    src = np.zeros(p, dtype=np.int64)  # row of C of each one-sided row
+    flags = np.zeros((2, p), dtype=np.bool_)
+    is_active, ignored = flags[0], flags[1]  # ignored: dependent rows "violated" only by rounding
+    vectors = np.zeros((9, n))
+    tmp, row, u, r, z, vvs, rhs, gq, w = (vectors[0], vectors[1], vectors[2], vectors[3], vectors[4], vectors[5],
+                                          vectors[6], vectors[7], vectors[8])
+    square = np.zeros((4, n, n))
+    Q, R, A, V = square[0], square[1], square[2], square[3]  # A, V, vvs: the QR's workspace (_active_qr)
     k = 0
     for i in range(m):
         for side in range(2):
@@ -223,22 +228,9 @@ def dual_active_set(L, x0, C, lower, upper, big, max_iter):
             src[k], sgn[k], bnd[k], scl[k] = i, sign, bound, norm
             k += 1
     p = k
-    u = np.zeros(n)
-    lam = np.zeros(p)
     active = np.zeros(n, dtype=np.int64)  # at most n linearly independent active rows
-    is_active = np.zeros(p, dtype=np.bool_)
-    ignored = np.zeros(p, dtype=np.bool_)  # dependent rows "violated" only by rounding
     na = np.int64(0)  # not a literal 0: numba would type the calls below once for Literal[int](0) too
-    r = np.zeros(n)
-    z = np.zeros(n)
-    Q = np.eye(n)
-    R = np.zeros((n, n))
-    A = np.zeros((n, n))  # the QR's workspace (_active_qr): reflected columns, reflectors, their vᵀv
-    V = np.zeros((n, n))
-    vvs = np.zeros(n)
     done = np.int64(0)  # active rows factored in A, V, Q (a drop starts the factorization again)
-    rhs = np.zeros(n)
-    gq = np.zeros(n)
     iterations = 0
     while True:
         worst = 0.0
@@ -264,7 +256,7 @@ def dual_active_set(L, x0, C, lower, upper, big, max_iter):
                 return QP_NUMERICAL, np.zeros(n), np.zeros(m), iterations  # active rows lost independence
             for j in range(n):
                 gq[j] = G[q, j]
-            zz = _split(Q, R, na, gq, r, z)
+            zz = _split(Q, R, na, gq, r, z, w)
             if na == n:
                 zz = 0.0  # n independent active rows span every direction: z is rounding noise
             t2 = np.inf  # largest dual step before an active multiplier reaches 0
