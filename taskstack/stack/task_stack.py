@@ -451,7 +451,7 @@ class TaskStack:
 
     def _soft_problem(self, own, hard, finite) -> _Problem:
         """The soft QP as one level: rows √w_k (task rows of level k); own rows with slack weight w_k."""
-        B, r = self._task_rows()  # if every √w_k = 1: the rows as they are (the kernel does not write into them)
+        B, r = self._B, self._r  # if every √w_k = 1: the rows as they are (the kernel does not write into them)
         if self._no_inequalities and not self.hard and self._unit_level_weights and all(finite):
             cached = self._soft_problem_cache  # the same rows every step: built once per layout of B
             if cached is None or cached.B is not B:
@@ -490,7 +490,8 @@ class TaskStack:
         problem = step.problem
         layout = problem.layout
         n_levels = layout.shape[0]
-        backends = self._level_backends(step.mode, n_levels)
+        backends = self._level_backend_list if self._backend_key == (step.mode, n_levels) else \
+            self._level_backends(step.mode, n_levels)
         compiled = self._compiled
         shape = (n_levels, problem.G.shape[0], len(self.levels))
         out = self._outcomes.get(shape)
