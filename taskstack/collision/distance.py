@@ -469,6 +469,10 @@ class CollisionDistance(InequalityTerm):
 
     # ------------------------------------------------------------------ steps
     def _sync_obstacles(self) -> None:
+        """Copy the poses and motions of the obstacles that changed since the last step into the kernel's arrays
+        (one list comparison when none did)."""
+        if [o.version for o in self.obstacles] == self._obs_versions:
+            return
         n_robot = self._n_robot
         for k, o in enumerate(self.obstacles):
             if o.version != self._obs_versions[k]:
