@@ -162,8 +162,10 @@ def least_squares_factor(F, f):
     """
     p, n = F.shape
     A = F.copy()
-    b = f.copy()
-    v = np.zeros(p)
+    work = np.zeros(2 * p + n)  # b (Qᵀf as it forms), the reflector v, the solution z: one allocation
+    b, v, z = work[:p], work[p:2 * p], work[2 * p:]
+    for i in range(p):
+        b[i] = f[i]
     for k in range(n):
         norm = 0.0
         for i in range(k, p):
@@ -184,7 +186,6 @@ def least_squares_factor(F, f):
     for i in range(n):
         for j in range(i, n):
             L[j, i] = A[i, j]
-    z = np.zeros(n)
     for i in range(n - 1, -1, -1):  # R z = (Qᵀ f)[:n]
         s = b[i]
         for k in range(i + 1, n):

@@ -184,8 +184,8 @@ def row_violations(C, lower, upper, x, big):
     """Per row: ``(violation, size)`` of ``lower ≤ C x ≤ upper`` (module docstring); a side with
     ``|bound| ≥ big`` is absent."""
     m, n = C.shape
-    viol = np.zeros(m)
-    size = np.zeros(m)
+    out = np.zeros((2, m))
+    viol, size = out[0], out[1]
     for i in range(m):
         s = 0.0
         mag = 0.0

@@ -182,7 +182,12 @@ def _objective(M, r, state, eps, mu):
     m = M.shape[0]
     nz = Z.shape[1]
     MZ = matmul(M, Z)
-    e = r - matvec(M, x_hat)
+    e = np.empty(m)
+    for i in range(m):  # r − M x̂, summed as matvec sums
+        s = 0.0
+        for j in range(M.shape[1]):
+            s += M[i, j] * x_hat[j]
+        e[i] = r[i] - s
     zx = rmatvec(Z, x_hat)
     F = np.zeros((m + nz, nz))
     f = np.zeros(m + nz)
@@ -249,10 +254,8 @@ def _put_rows(C, lower, upper, has_lower, state, big, rows, lo, hi, count):
 
 @njit(cache=True, nogil=True)
 def _trimmed(rows, lo, hi, count):
-    """The first ``count`` rows and bounds (the arrays themselves if they hold no more)."""
-    if count == rows.shape[0]:
-        return rows, lo, hi
-    return rows[:count].copy(), lo[:count].copy(), hi[:count].copy()
+    """The first ``count`` rows and bounds (views: a leading slice keeps the arrays C-contiguous)."""
+    return rows[:count], lo[:count], hi[:count]
 
 
 @njit(cache=True, nogil=True)
@@ -375,10 +378,10 @@ def certified(stage_qp, y, duals, big):
     F, f = stage_qp.F, stage_qp.f
     p, nz = F.shape
     n = y.shape[0]
-    grad = np.zeros(n)
-    mag = np.zeros(n)
-    res = np.zeros(p)
-    res_mag = np.zeros(p)
+    per_coordinate = np.zeros((2, n))
+    grad, mag = per_coordinate[0], per_coordinate[1]
+    per_row = np.zeros((2, p))
+    res, res_mag = per_row[0], per_row[1]
     for k in range(p):
         s = -f[k]
         a = abs(f[k])
@@ -484,7 +487,12 @@ def _apply(lv, MZ, own, state, k, stage, y, lock, settings, report):
     Z = state.Z
     nz = Z.shape[1]
     ms = lv.G.shape[0]
-    x_new = state.x_hat + matvec(Z, y[:nz].copy())
+    x_new = np.empty(state.x_hat.shape[0])
+    for i in range(x_new.shape[0]):  # x̂ + Z y[:nz], summed as matvec sums
+        s = 0.0
+        for j in range(nz):
+            s += Z[i, j] * y[j]
+        x_new[i] = state.x_hat[i] + s
     Z_new = Z
     if lock and lv.M.shape[0] > 0:
         Z_new, _ = nullspace_basis(MZ, Z, settings.rank_tol * lv.mu)
@@ -683,15 +691,16 @@ def run(B, r, G, h, w, C, lower, upper, layout, eps, rank_tol, big, max_iter, co
     if k_from == 0 and stage_from == layout[0, L_ENTRY]:  # the step's first call: a clean report
         report[:] = 0
         slack[:] = 0.0
-    tasks = TaskRows(B, r, layout[:, L_TASK_START].copy(), layout[:, L_TASK_STOP].copy())
-    own = OwnRows(G, h, w, layout[:, L_OWN_START].copy(), layout[:, L_OWN_STOP].copy())
+    columns = np.ascontiguousarray(layout.T)  # one copy: each column of the layout a contiguous row
+    tasks = TaskRows(B, r, columns[L_TASK_START], columns[L_TASK_STOP])
+    own = OwnRows(G, h, w, columns[L_OWN_START], columns[L_OWN_STOP])
     hard = HardRows(C, lower, upper)
     state = State(x_hat, Z, LG, Lh, widen)
     settings = Settings(eps, rank_tol, big, max_iter, compiled)
     rep = Report(report[0], report[1], report[2], slack)
-    finite = layout[:, L_FINITE] != 0
-    entry = layout[:, L_ENTRY].copy()
-    locks = layout[:, L_LOCK] != 0
+    finite = columns[L_FINITE]
+    entry = columns[L_ENTRY]
+    locks = columns[L_LOCK]
     report = rep
     K = tasks.starts.shape[0]
     stage = stage_from
@@ -699,7 +708,7 @@ def run(B, r, G, h, w, C, lower, upper, layout, eps, rank_tol, big, max_iter, co
     while k < K:
         nz = state.Z.shape[1]
         report.free[k] = nz
-        if not finite[k]:
+        if finite[k] == 0:
             report.code[k] = SKIPPED
             k += 1
             stage = entry[k] if k < K else HARD
@@ -737,7 +746,7 @@ def run(B, r, G, h, w, C, lower, upper, layout, eps, rank_tol, big, max_iter, co
                 break
             report.method[k] = M_COMPILED
         report.code[k] = DONE
-        state = _apply(lv, MZ, own, state, k, stage, y, locks[k], settings, report)
+        state = _apply(lv, MZ, own, state, k, stage, y, locks[k] != 0, settings, report)
         k += 1
         stage = entry[k] if k < K else HARD
     s = state
