@@ -237,4 +237,12 @@ def nullspace_basis(MZ, Z, threshold):
             reflect_columns(T, k, k, v, vv)
             accumulate_reflector(Q, k, v, vv)
         rank = k + 1
-    return matmul(Z, np.ascontiguousarray(Q[:, rank:])), rank
+    n, left = Z.shape[0], nz - rank
+    out = np.zeros((n, left))  # Z Q[:, rank:], summed as matmul sums (without copying the columns out)
+    for i in range(n):
+        for k in range(nz):
+            a = Z[i, k]
+            if a != 0.0:
+                for j in range(left):
+                    out[i, j] += a * Q[k, rank + j]
+    return out, rank

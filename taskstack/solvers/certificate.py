@@ -235,8 +235,11 @@ def kkt_residuals(grad, grad_magnitude, floor, C, lower, upper, x, duals, big):
     primal = 0.0
     for i in range(m):
         primal = max(primal, viol[i] / size[i])
-    res = grad.copy()
-    mag = grad_magnitude.copy()
+    work = np.empty((2, n))  # the residual and its magnitude with the rows' terms added
+    res, mag = work[0], work[1]
+    for j in range(n):
+        res[j] = grad[j]
+        mag[j] = grad_magnitude[j]
     for i in range(m):
         zi = duals[i]
         if zi != 0.0:
