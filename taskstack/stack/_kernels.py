@@ -307,15 +307,13 @@ def _stage_rows(hard, own_G, own_h, own_c, state, stage, big, n):
 
 class _Stage(NamedTuple):
     """One stage's QP: the least-squares objective ``½‖F z − f‖² + ½‖σ‖²``, its factor L (H = L Lᵀ),
-    unconstrained minimizer y0, the rows, and whether every constant row holds (H and g are formed only
-    for another back-end: :func:`level_qp`)."""
+    unconstrained minimizer y0, the rows, and whether every constant row holds (another back-end gets
+    ``H = FᵀF`` and ``g`` from :func:`level_qp` instead)."""
 
     F: np.ndarray
     f: np.ndarray
     L: np.ndarray
     y0: np.ndarray
-    H: np.ndarray
-    g: np.ndarray
     rows: np.ndarray
     lo: np.ndarray
     hi: np.ndarray
@@ -341,7 +339,7 @@ def _pose_stage(F, f, hard, own_G, own_h, own_c, state, stage, big):
         for i in range(nz, n):
             L[i, i] = 1.0
     rows, lo, hi, feasible = _stage_rows(hard, own_G, own_h, own_c, state, stage, big, n)
-    return _Stage(F, f, L, y0, np.zeros((0, 0)), np.zeros(0), rows, lo, hi, feasible, ok)
+    return _Stage(F, f, L, y0, rows, lo, hi, feasible, ok)
 
 
 @njit(cache=True, nogil=True)
