@@ -403,6 +403,8 @@ class TaskStack:
 
     def _hard_rows(self, computed, ineqs) -> tuple[K.HardRows, tuple[np.ndarray, np.ndarray, int] | None]:
         """The hard rows stacked, and the intersection of the box terms (for the final projection)."""
+        if not self.hard:
+            return self._no_hard, None
         rowsets = []
         box = None
         for term in self.hard:
