@@ -174,9 +174,9 @@ class Kinematics:
         if state is None:
             self._check()
             model, data = self.model, self.data
-            placement = pin.updateFramePlacement(model, data, frame_id)
+            placement = pin.updateFramePlacement(model, data, frame_id)  # a copy of data.oMf[frame_id]
             state = FrameState(
-                position=placement.translation.copy(),
+                position=placement.translation,  # a view of that copy, which nothing else holds
                 rotation=placement.rotation.copy(),
                 jacobian=pin.getFrameJacobian(model, data, frame_id, _LOCAL),
                 velocity=pin.getFrameVelocity(model, data, frame_id, _LOCAL).vector,

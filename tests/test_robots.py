@@ -176,3 +176,23 @@ def test_robot_configuration_helpers(robot, rng):
     q = robot.random_configuration(rng, margin=0.05)
     assert q.shape == (robot.nq,)
     assert np.all(q >= robot.lower_position_limit) and np.all(q <= robot.upper_position_limit)
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_a_frame_state_read_before_an_update_keeps_its_values(name, rng):
+    """``Kinematics.frame`` hands out arrays that no later update writes into: a FrameState kept across
+    updates still holds the state it was read at (its position is a view of a placement copy)."""
+    robot = ts.load_robot(name)
+    kin = robot.kinematics
+    fid = robot.frame_id(robot.model.frames[-1].name)
+    for _ in range(5):
+        q1, q2 = robot.random_configuration(rng), robot.random_configuration(rng)
+        v = rng.normal(size=robot.nv)
+        kin.update(q1, v)
+        first = kin.frame(fid)
+        kept = [np.array(a, copy=True) for a in first]
+        kin.update(q2, -v)
+        second = kin.frame(fid)
+        for a, b in zip(first, kept):
+            assert np.array_equal(a, b)
+        assert not np.allclose(second.position, first.position)
