@@ -684,7 +684,7 @@ def test_a_reused_stack_reports_each_step_as_a_new_stack_would(mode, seed):
                             mode=mode)
 
     reused = build()
-    for step in range(8):
+    for _step in range(8):
         A1, b1 = rng.normal(size=(3, nv)), rng.normal(size=3) * 10.0 ** rng.integers(-1, 3)
         A2, b2 = rng.normal(size=(4, nv)), rng.normal(size=4)
         kind = rng.integers(4)

@@ -453,7 +453,7 @@ class TaskStack:
 
     def _soft_problem(self, own, hard, finite) -> _Problem:
         """The soft QP as one level: rows √w_k (task rows of level k); own rows with slack weight w_k."""
-        B, r = self._B, self._r  # if every √w_k = 1: the rows as they are (the kernel does not write into them)
+        B, r = self._task_rows()  # if every √w_k = 1: the rows as they are (the kernel does not write into them)
         if self._no_inequalities and not self.hard and self._unit_level_weights and all(finite):
             cached = self._soft_problem_cache  # the same rows every step: built once per layout of B
             if cached is None or cached.B is not B:
