@@ -279,6 +279,8 @@ def _stage_rows(hard, own_G, own_h, own_c, state, stage, big, n):
     nz = Z.shape[1]
     ms = own_G.shape[0]
     total = hard.C.shape[0] + state.LG.shape[0] + ms
+    if total == 0:  # an unconstrained stage (no hard rows, locks or own rows)
+        return np.zeros((0, n)), np.empty(0), np.empty(0), True
     rows = np.zeros((total, n))
     lo = np.empty(total)
     hi = np.empty(total)
