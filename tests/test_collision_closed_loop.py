@@ -14,6 +14,7 @@ main; main()"``).
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import pinocchio as pin
 
 import taskstack as ts
@@ -234,3 +235,42 @@ def main(n_scenes: int = 150, seed: int = 2025) -> None:
 
 if __name__ == "__main__":
     main()
+
+
+def _avoid_pose_posture(witness_gap):
+    """Panda, strict: avoidance (spheres, a box, a capsule and all self pairs) > pose > posture, joint bounds
+    hard — five obstacles around the arm, the hand's target beside them."""
+    robot = ts.load_robot("panda")
+    q0 = np.array([0.0, -0.4, 0.0, -2.2, 0.0, 1.9, 0.8])
+    kin = robot.update(q0)
+    hand = kin.frame(robot.frame_id("panda_hand"))
+    elbow = kin.frame(robot.frame_id("panda_link4")).position
+    obstacles = [
+        Obstacle.sphere(0.05, hand.position + np.array([0.0, 0.15, 0.05])),
+        Obstacle.sphere(0.08, hand.position + np.array([0.12, -0.12, 0.0])),
+        Obstacle.box([0.1, 0.1, 0.1], pin.SE3(np.eye(3), elbow + np.array([0.0, 0.18, 0.0]))),
+        Obstacle.capsule(0.04, 0.3, pin.SE3(np.eye(3), elbow + np.array([0.15, -0.1, 0.1]))),
+        Obstacle.sphere(0.1, np.array([0.0, 0.0, 1.3])),
+    ]
+    avoid = CollisionDistance(robot, obstacles, self_collision=True, witness_gap=witness_gap)
+    target = pin.SE3(hand.rotation, hand.position + np.array([0.1, 0.25, -0.05]))
+    pose = ts.PoseTask(robot, "panda_hand", target, length=0.1, kp=10.0)
+    posture = ts.PostureTask(robot, q0, kp=1.0)
+    stack = ts.TaskStack(robot, [[avoid], [pose], [posture]], hard=[ts.JointBounds(robot, dt=0.01)])
+    return robot, q0, stack
+
+
+@pytest.mark.parametrize("witness_gap", [0.0, 0.03])
+def test_the_compiled_level_step_settles_every_level_of_an_avoidance_closed_loop(witness_gap):
+    """The avoidance level of this loop is a least-norm QP (H = εI): the dual active set's violation
+    tolerance, relative to its normalized rows, let rows through by more than the certificate accepts in
+    about 1 % of the steps, and those levels went to daqp (about 100 µs each). Its tight second pass settles
+    them: over 1000 closed-loop steps no level leaves the compiled step, and every step is optimal."""
+    robot, q, stack = _avoid_pose_posture(witness_gap)
+    v = np.zeros(robot.nv)
+    for _ in range(1000):
+        out = stack.step(q, v)
+        assert out.status is ts.SolveStatus.OPTIMAL
+        assert {lvl.method for lvl in out.levels} <= {"closed_form", "dual_active_set", "none"}
+        q, v = ts.integrate(robot.model, q, v, out.qdd, 0.01)
+    assert stack.statistics.external_solves == 0 and stack.statistics.fallbacks == 0

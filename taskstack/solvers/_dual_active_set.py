@@ -18,6 +18,12 @@ from numba import njit
 
 from .._linalg import accumulate_reflector, backward, cholesky, forward, householder
 
+#: Violation (in the normalized rows, relative to ``max(1, |h_k|)``) above which an inactive row is added.
+ADD_TOLERANCE = 1e-12
+#: The same for a second, tight pass: rows the first pass left violated within its tolerance are added too
+#: (the stack retries with it when the first pass's answer fails the certificate by such a row).
+TIGHT_ADD_TOLERANCE = 1e-15
+
 #: Relative size of a Farkas gap ``h_q − Σ r_a h_a`` (against the sum of its terms' magnitudes) below
 #: which it is rounding, not a certificate of infeasibility.
 CERTIFICATE_GAP = 1e-9
@@ -139,7 +145,7 @@ def _split(Q, R, na, gq, r, z, w):
 
 
 @njit(cache=True, nogil=True)
-def dual_active_set(L, x0, C, lower, upper, big, max_iter):
+def dual_active_set(L, x0, C, lower, upper, big, max_iter, add_tol):
     """Strictly convex QP ``min ½(x − x₀)ᵀ L Lᵀ (x − x₀) s.t. lower ≤ C x ≤ upper`` by a dual active set.
 
     With ``u = Lᵀ(x − x₀)`` the QP becomes the least-distance problem
@@ -149,7 +155,7 @@ def dual_active_set(L, x0, C, lower, upper, big, max_iter):
     it adds the most violated row, moves along the part of that row
     orthogonal to the active rows and drops an active row whose multiplier
     would turn negative — each step exact. A row violated by more than
-    ``1e-12 · max(1, |h_k|)`` is added.
+    ``add_tol · max(1, |h_k|)`` is added.
 
     A row linearly dependent on the active ones that no drop can satisfy is
     a Farkas certificate of infeasibility (``G_q = Σ r_a G_a``, ``r ≤ 0``,
@@ -167,6 +173,8 @@ def dual_active_set(L, x0, C, lower, upper, big, max_iter):
         lower, upper: Bounds (m,); a side with ``|bound| ≥ big`` (or ±inf) is absent.
         big: Magnitude from which a bound counts as infinite.
         max_iter: Cap on active-set changes.
+        add_tol: A row violated by more than ``add_tol · max(1, |h_k|)`` is added (:data:`ADD_TOLERANCE`;
+            :data:`TIGHT_ADD_TOLERANCE` for the tight pass).
 
     Returns:
         ``(status, x, duals, iterations)``: status one of ``QP_OPTIMAL``, ``QP_INFEASIBLE`` (a
@@ -241,7 +249,7 @@ def dual_active_set(L, x0, C, lower, upper, big, max_iter):
             s = h[k]
             for j in range(n):
                 s -= G[k, j] * u[j]
-            if s > 1e-12 * max(1.0, abs(h[k])) and s > worst:
+            if s > add_tol * max(1.0, abs(h[k])) and s > worst:
                 worst, q = s, k
         if q < 0:
             break
@@ -355,4 +363,4 @@ def dual_active_set_qp(H, g, C, lower, upper, big, max_iter):
     tmp = np.zeros(n)
     forward(L, -g, tmp)
     backward(L, tmp, x0)
-    return dual_active_set(L, x0, C, lower, upper, big, max_iter)
+    return dual_active_set(L, x0, C, lower, upper, big, max_iter, ADD_TOLERANCE)

@@ -69,7 +69,8 @@ import numpy as np
 from numba import njit
 
 from .._linalg import least_squares_factor, matmul, matvec, nullspace_basis, rmatvec
-from ..solvers._dual_active_set import QP_INFEASIBLE, QP_OPTIMAL, dual_active_set
+from ..solvers._dual_active_set import (ADD_TOLERANCE, QP_INFEASIBLE, QP_OPTIMAL, TIGHT_ADD_TOLERANCE,
+                                        dual_active_set)
 from ..solvers.certificate import TOLERANCE, dual_holds, kkt_residuals
 
 _CONSTANT_ROW = 1e-12  # ‖C_i Z‖∞ / ‖C_i‖∞ at or below which a row no longer depends on z
@@ -738,11 +739,18 @@ def run(B, r, G, h, w, C, lower, upper, layout, eps, rank_tol, big, max_iter, co
             if not settings.compiled:
                 break
             status, y, duals, _ = dual_active_set(sq.L, sq.y0, sq.rows, sq.lo, sq.hi, settings.big,
-                                                  settings.max_iter)
+                                                  settings.max_iter, ADD_TOLERANCE)
+            ok = status == QP_OPTIMAL and certified(sq, y, duals, settings.big)
+            if status == QP_OPTIMAL and not ok:
+                # A row left violated within the solver's tolerance, which is relative to the normalized rows,
+                # can exceed the certificate's (relative to the row in x): a tight pass adds such rows too.
+                status, y, duals, _ = dual_active_set(sq.L, sq.y0, sq.rows, sq.lo, sq.hi, settings.big,
+                                                      settings.max_iter, TIGHT_ADD_TOLERANCE)
+                ok = status == QP_OPTIMAL and certified(sq, y, duals, settings.big)
             if status == QP_INFEASIBLE and stage == HARD and ms > 0:
                 stage = SLACK  # certified: the own rows cannot hold as hard rows
                 continue
-            if status != QP_OPTIMAL or not certified(sq, y, duals, settings.big):
+            if not ok:
                 break
             report.method[k] = M_COMPILED
         report.code[k] = DONE
