@@ -9,9 +9,9 @@ float64 arrays and returns new C-contiguous arrays.
 * :func:`matmul`, :func:`matvec`, :func:`rmatvec` — products;
 * :func:`cholesky`, :func:`forward`, :func:`backward` — ``H = L Lᵀ`` and the
   two triangular solves;
-* :func:`householder`, :func:`reflect_columns`, :func:`accumulate_reflector` —
+* :func:`householder`, :func:`reflect_column` / :func:`reflect_columns`, :func:`accumulate_reflector` —
   one Householder reflector, applied to columns and accumulated into Q (every QR
-  here, the dual active set's included, is built from these three);
+  here, the dual active set's included, is built from these);
 * :func:`least_squares_factor` — the triangular factor R and minimizer of a
   stacked least-squares problem ``min ‖F z − f‖`` by Householder QR, never
   forming ``FᵀF`` (the condition number is not squared);
@@ -127,15 +127,21 @@ def householder(A, k, norm, v):
 
 
 @njit(cache=True, nogil=True)
+def reflect_column(A, k, j, v, vv):
+    """``A[k:, j] ← (I − 2vvᵀ/vᵀv) A[k:, j]`` for one column j (in place)."""
+    s = 0.0
+    for i in range(k, A.shape[0]):
+        s += v[i] * A[i, j]
+    s *= 2.0 / vv
+    for i in range(k, A.shape[0]):
+        A[i, j] -= s * v[i]
+
+
+@njit(cache=True, nogil=True)
 def reflect_columns(A, k, start, v, vv):
-    """``A[k:, j] ← (I − 2vvᵀ/vᵀv) A[k:, j]`` for the columns ``j ≥ start`` (in place)."""
+    """:func:`reflect_column` for the columns ``j ≥ start`` (in place)."""
     for j in range(start, A.shape[1]):
-        s = 0.0
-        for i in range(k, A.shape[0]):
-            s += v[i] * A[i, j]
-        s *= 2.0 / vv
-        for i in range(k, A.shape[0]):
-            A[i, j] -= s * v[i]
+        reflect_column(A, k, j, v, vv)
 
 
 @njit(cache=True, nogil=True)

@@ -16,7 +16,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .._linalg import accumulate_reflector, backward, cholesky, forward, householder
+from .._linalg import accumulate_reflector, backward, cholesky, forward, householder, reflect_column
 
 #: Violation (in the normalized rows, relative to ``max(1, |h_k|)``) above which an inactive row is added.
 ADD_TOLERANCE = 1e-12
@@ -68,17 +68,6 @@ def _farkas_holds(C, src, sgn, bnd, scl, active, na, r, q):
 
 
 @njit(cache=True, nogil=True)
-def _reflect_column(A, k, j, v, vv):
-    """``A[k:, j] ← (I − 2vvᵀ/vᵀv) A[k:, j]`` for one column j (the arithmetic of ``reflect_columns``)."""
-    s = 0.0
-    for i in range(k, A.shape[0]):
-        s += v[i] * A[i, j]
-    s *= 2.0 / vv
-    for i in range(k, A.shape[0]):
-        A[i, j] -= s * v[i]
-
-
-@njit(cache=True, nogil=True)
 def _active_qr(G, active, na, Q, R, A, V, vvs, done):
     """Householder QR of the active rows as columns, ``G_Aᵀ = Q [R; 0]``: Q (n, n) orthogonal, R (na, na)
     upper triangular, both written in place.
@@ -99,7 +88,7 @@ def _active_qr(G, active, na, Q, R, A, V, vvs, done):
             A[j, c] = G[active[c], j]
         for k in range(c):
             if vvs[k] > 0.0:
-                _reflect_column(A, k, c, V[k], vvs[k])
+                reflect_column(A, k, c, V[k], vvs[k])
         norm = 0.0
         for i in range(c, n):
             norm += A[i, c] * A[i, c]
@@ -110,7 +99,7 @@ def _active_qr(G, active, na, Q, R, A, V, vvs, done):
         vv = householder(A, c, norm, v)
         vvs[c] = vv
         if vv > 0.0:
-            _reflect_column(A, c, c, v, vv)
+            reflect_column(A, c, c, v, vv)
             accumulate_reflector(Q, c, v, vv)
     for i in range(na):
         for j in range(na):
