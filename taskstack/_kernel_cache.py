@@ -4,18 +4,23 @@ numba caches a compiled function next to its source (``__pycache__``) or, where 
 directory named after the source's absolute path. Either way a second install — a non-editable one,
 another virtual environment, a reinstall with another extra — pays the compilation again (about a minute
 on a 2-core machine). :class:`SharedKernelCacheLocator` files taskstack's kernels under the package's
-version and the module's path *inside the package* instead::
+version, a digest of every kernel source, and the module's path *inside the package* instead::
 
-    $TASKSTACK_CACHE_DIR (default ~/.cache/taskstack)/kernels/<version>/<module path>/
+    $TASKSTACK_CACHE_DIR (default ~/.cache/taskstack)/kernels/<version>/<kernel-source digest>/<module path>/
 
-numba still checks each entry against the source file's content (its index stores a SHA-256 of the file),
-so an edited file recompiles and nothing stale is ever loaded. The locator is installed by
-``import taskstack`` before any kernel module is imported; a ``NUMBA_CACHE_DIR`` set by the user takes
-precedence, and where the shared directory is not writable numba's own locators take over.
+The digest is there because numba checks a cached function only against its *own* source file: a kernel
+compiled with another module's kernel inlined (the hierarchy's level step calls the dual active set and the
+linear algebra of two other files) would load stale after an edit of that other file alone. Keyed by the
+content of every kernel source, an edit anywhere compiles everything again, and two checkouts of the same
+version never share an entry. The locator is installed by ``import taskstack`` before any kernel module is
+imported; a ``NUMBA_CACHE_DIR`` set by the user takes precedence, and where the shared directory is not
+writable numba's own locators take over.
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import os
 from pathlib import Path
 
@@ -33,9 +38,24 @@ def cache_root() -> Path:
     return Path(base) / "taskstack"
 
 
+def kernel_sources() -> list[Path]:
+    """Every taskstack module that defines compiled kernels (its text names numba's ``njit``), sorted."""
+    return sorted(p for p in _PACKAGE_ROOT.rglob("*.py") if "njit" in p.read_text(encoding="utf-8"))
+
+
+@functools.lru_cache(maxsize=1)
+def source_digest() -> str:
+    """SHA-256 (16 hex digits) of the paths and contents of :func:`kernel_sources`; read once per process."""
+    digest = hashlib.sha256()
+    for path in kernel_sources():
+        digest.update(path.relative_to(_PACKAGE_ROOT).as_posix().encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
 def kernel_cache_dir(version: str) -> Path:
-    """Where the kernels of taskstack ``version`` are cached."""
-    return cache_root() / "kernels" / version
+    """Where the kernels of taskstack ``version`` with these kernel sources are cached (module docstring)."""
+    return cache_root() / "kernels" / version / source_digest()
 
 
 class SharedKernelCacheLocator(caching._SourceFileBackedLocatorMixin, caching._CacheLocator):

@@ -9,8 +9,8 @@ finishes; the calling process then loads every kernel from the cache. Run it at 
 
     python -m taskstack.precompile
 
-A marker per version and kernel-source content (``<cache>/kernels/<version>/ready-<hash>``) makes later
-calls return at once.
+A marker in the cache of this version and kernel-source content (``<cache>/kernels/<version>/<digest>/ready``)
+makes later calls return at once.
 """
 
 from __future__ import annotations
@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import concurrent.futures as futures
-import hashlib
 import multiprocessing
 import os
 import time
@@ -27,22 +26,14 @@ from typing import Callable
 
 import numpy as np
 
-from ._kernel_cache import _PACKAGE_ROOT, kernel_cache_dir
+from ._kernel_cache import kernel_cache_dir
 
 __all__ = ["GROUPS", "precompile", "is_compiled"]
 
 
-def _kernel_sources() -> list[Path]:
-    """Every taskstack module that defines compiled kernels (they import numba's ``njit``)."""
-    return sorted(p for p in _PACKAGE_ROOT.rglob("*.py") if "njit" in p.read_text(encoding="utf-8"))
-
-
 def _marker(version: str) -> Path:
-    digest = hashlib.sha256()
-    for path in _kernel_sources():
-        digest.update(path.relative_to(_PACKAGE_ROOT).as_posix().encode())
-        digest.update(path.read_bytes())
-    return kernel_cache_dir(version) / f"ready-{digest.hexdigest()[:16]}"
+    """The file :func:`precompile` leaves in the cache of this version and these kernel sources."""
+    return kernel_cache_dir(version) / "ready"
 
 
 def is_compiled() -> bool:

@@ -4,12 +4,14 @@ numba would file a kernel's machine code under the absolute path of its source, 
 virtual environment, a non-editable install, a reinstall with another extra) compiled everything again;
 :mod:`taskstack._kernel_cache` files it by version and module path instead, and numba still checks the source's
 content. The test copies the package elsewhere, imports the copy in a fresh interpreter and counts numba
-compilations while it solves a stack (the entry points the session's precompile compiled): none may happen. A copy whose kernel
-source differs must compile (the content check is not bypassed).
+compilations while it solves a stack (the entry points the session's precompile compiled): none may happen. A copy
+whose kernel sources differ anywhere must not find that cache: numba's own check looks at a kernel's file only,
+and a kernel with another file's kernel compiled into it would load stale.
 """
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import sys
@@ -18,6 +20,8 @@ from pathlib import Path
 import taskstack
 from taskstack._kernel_cache import kernel_cache_dir
 from taskstack.precompile import is_compiled
+
+_IGNORED = shutil.ignore_patterns("__pycache__", "envs", "policies")  # a non-editable install holds them
 
 PROBE = r"""
 import numpy as np
@@ -41,29 +45,24 @@ class Fixed(ts.Task):
         return ts.LeastSquaresTerm(np.eye(3), np.ones(3), I, I, np.ones(3), np.zeros(3))
 stack = ts.TaskStack(FakeRobot(), [Fixed()], hard=[])  # the hierarchy's compiled step, without a URDF
 assert stack.solve(None).ok
-if EDITED:
-    panda = ts.load_robot("panda")
-    ts.JointBounds(panda, 0.01).compute(panda.update(np.zeros(7), np.zeros(7)))
 print("COMPILES", len(compiles), compiles)
 """
 
 
-def _run_copy(tmp_path: Path, edit=None) -> str:
-    """Import a copy of the package (``edit``-ed) in a fresh interpreter; the kernels it compiled, as text.
+def _child_env(site: Path) -> dict:
+    """A clean interpreter's environment that imports the copy in ``site``, on this session's cache root."""
+    env = {"PYTHONPATH": str(site), "PATH": "/usr/bin:/bin", "HOME": str(Path.home())}
+    if "TASKSTACK_CACHE_DIR" in os.environ:
+        env["TASKSTACK_CACHE_DIR"] = os.environ["TASKSTACK_CACHE_DIR"]
+    return env
 
-    An edited copy runs on a copy of the shared cache: its recompilations must not overwrite the entries of
-    the installed package (numba replaces an index whose source stamp differs)."""
-    env = {"PYTHONPATH": str(tmp_path / "site"), "PATH": "/usr/bin:/bin", "HOME": str(Path.home())}
-    if edit is not None:
-        cache = tmp_path / "cache"
-        shutil.copytree(kernel_cache_dir(taskstack.__version__), cache / "kernels" / taskstack.__version__)
-        env["TASKSTACK_CACHE_DIR"] = str(cache)
+
+def _run_copy(tmp_path: Path) -> str:
+    """Import a copy of the package in a fresh interpreter on the shared cache; the kernels it compiled, as text."""
+    env = _child_env(tmp_path / "site")
     copy = tmp_path / "site" / "taskstack"
-    shutil.copytree(Path(taskstack.__file__).parent, copy, ignore=shutil.ignore_patterns("__pycache__", "envs",
-                                                                                         "policies"))
-    if edit is not None:
-        edit(copy)
-    code = PROBE.replace("COPY", repr(str(copy))).replace("EDITED", repr(edit is not None))
+    shutil.copytree(Path(taskstack.__file__).parent, copy, ignore=_IGNORED)
+    code = PROBE.replace("COPY", repr(str(copy)))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600,
                          cwd=tmp_path, env=env)
     assert out.returncode == 0, out.stderr[-2000:]
@@ -77,13 +76,29 @@ def test_another_install_of_the_same_version_compiles_nothing(tmp_path):
     assert _run_copy(tmp_path) == "[]"
 
 
-def test_an_edited_kernel_source_compiles_again(tmp_path):
-    """The cache is keyed by content too: a copy whose joint-bound kernel differs (one comment line) compiles it
-    instead of loading a stale one, while the unchanged hierarchy kernels still load."""
+def test_an_edited_kernel_source_moves_every_kernel_to_a_new_cache(tmp_path):
+    """numba checks a cached kernel against its own file only, and the hierarchy's level step (``stack/_kernels``)
+    has the dual active set of ``solvers/_dual_active_set`` compiled into it: a copy that edits only that solver
+    must not find the installed cache (it would load the level step with the old solver), while an unedited
+    copy finds exactly it (the test above)."""
+    probe = "import taskstack; from taskstack._kernel_cache import kernel_cache_dir; " \
+            "print('DIR', kernel_cache_dir(taskstack.__version__))"
 
-    def edit(copy: Path):
-        path = copy / "_joint_bound_kernels.py"
+    def cache_dir_of(edit=None) -> str:
+        site = tmp_path / ("edited" if edit else "plain")
+        copy = site / "taskstack"
+        shutil.copytree(Path(taskstack.__file__).parent, copy, ignore=_IGNORED)
+        if edit is not None:
+            edit(copy)
+        out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120,
+                             cwd=tmp_path, env=_child_env(site))
+        assert out.returncode == 0, out.stderr[-2000:]
+        return next(ln for ln in out.stdout.splitlines() if ln.startswith("DIR ")).split(" ", 1)[1]
+
+    def edit_solver(copy: Path):
+        path = copy / "solvers" / "_dual_active_set.py"
         path.write_text(path.read_text(encoding="utf-8") + "\n# edited\n", encoding="utf-8")
 
-    compiled = _run_copy(tmp_path, edit)
-    assert "joint_acceleration_bounds" in compiled and "'run'" not in compiled
+    installed = str(kernel_cache_dir(taskstack.__version__))
+    assert cache_dir_of() == installed
+    assert cache_dir_of(edit_solver) != installed
