@@ -13,6 +13,7 @@ Because FK runs with q̈ = 0, every acceleration read here is the drift
 
 from __future__ import annotations
 
+import ctypes
 from typing import NamedTuple
 
 import numpy as np
@@ -111,6 +112,7 @@ class Kinematics:
         self.update_count = 0
         self._valid = False
         self._dJ_valid = False
+        self._placements: tuple[pin.Data, np.ndarray, list] | None = None
 
     def update(self, q, v) -> None:
         """Forward kinematics at (q, v) with q̈ = 0 and the joint Jacobians; invalidates the frame cache.
@@ -150,6 +152,26 @@ class Kinematics:
             pin.computeJointJacobiansTimeVariation(self.model, self.data, self.q, self.v)
             self._dJ_valid = True
         return self.data.dJ
+
+    def joint_placements(self) -> np.ndarray:
+        """World placements ``ᴬM_j = [R_j | o_j]`` of every joint j (``data.oMi``, joint 0 the universe) at the last
+        update, as one read-only array of shape (njoints, 3, 4): rotation (3, 3) then origin (m), world frame.
+
+        Pinocchio keeps ``data.oMi`` as one contiguous vector of fixed-size placements, and eigenpy hands out
+        their rotations and translations as views of that memory: the array is a strided view of it (no copy,
+        no per-joint call), built once per ``data`` and checked against ``SE3.np`` of every joint when it is
+        built. Where that check fails (another layout), the placements are copied joint by joint instead.
+        Read it after :meth:`update`; the content follows the next update.
+        """
+        self._check()
+        cached = self._placements
+        if cached is None or cached[0] is not self.data:
+            cached = self._placements = (self.data, *_placements_of(self.data))
+        view, refs = cached[1], cached[2]
+        if refs:  # the copying fallback
+            for j, M in enumerate(refs):
+                view[j] = M.np[:3]
+        return view
 
     def center_of_mass(self) -> CenterOfMassState:
         """Position, Jacobian, velocity and drift of the centre of mass (computed once per update).
@@ -201,3 +223,30 @@ class Kinematics:
             )
             self._spatial[frame_id] = state
         return state
+
+
+def _placements_of(data: pin.Data, zero_copy: bool = True) -> tuple[np.ndarray, list]:
+    """``(view, refs)`` for :meth:`Kinematics.joint_placements`: a read-only (njoints, 3, 4) view of ``data.oMi``'s
+    memory and no refs, or, if the placements are not laid out as the view assumes (column-major rotations
+    followed by their translations, one fixed stride apart) or ``zero_copy`` is False, an owned buffer and the
+    placements to copy from."""
+    refs = data.oMi.tolist()  # references to the placements (not copies)
+    nj = len(refs)
+    rot = [M.rotation for M in refs]
+    trans = [M.translation for M in refs]
+    base = rot[0].__array_interface__["data"][0]
+    stride = rot[1].__array_interface__["data"][0] - base if nj > 1 else 96
+    expected = np.stack([M.np[:3] for M in refs])
+    laid_out = stride > 0 and all(
+        r.strides == (8, 24) and r.flags.f_contiguous and not r.flags.owndata and t.strides == (8,)
+        and r.__array_interface__["data"][0] == base + j * stride
+        and t.__array_interface__["data"][0] == base + j * stride + 72
+        for j, (r, t) in enumerate(zip(rot, trans)))
+    if zero_copy and laid_out:
+        buffer = (ctypes.c_double * ((nj - 1) * stride // 8 + 12)).from_address(base)
+        buffer.owner = data  # type: ignore[attr-defined]  # the view (through its base) keeps the memory owner alive
+        view = np.ndarray((nj, 3, 4), dtype=np.float64, buffer=memoryview(buffer), strides=(stride, 8, 24))
+        view.flags.writeable = False
+        if np.array_equal(view, expected):
+            return view, []
+    return expected, refs

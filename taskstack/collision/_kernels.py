@@ -31,7 +31,8 @@ indices are the ``I_*`` and ``K_*`` constants below):
 * ``CU`` (nb, 2, 3): every body's world core, centre and half axis (m);
   ``Rt`` (nb, 3, 3): world → shape rotations; the obstacles' entries are
   written by the term, the robot bodies' by :func:`evaluate`;
-* ``H`` (slots, 4, 4): world placements of the moving joints (slot 0: identity);
+* ``H`` (njoints, 3, 4): world placements ``[R_j | o_j]`` of the model's joints (joint 0 the universe:
+  identity; :meth:`taskstack.kinematics.Kinematics.joint_placements`);
 * ``masks`` (slots, nv): 1 where a column of ᴬJ moves the slot's joint;
 * ``obs`` (n_obs, 15): per obstacle its origin ``o`` (m), ``ȯ`` (m/s), ``ω``
   (rad/s), ``ö`` (m/s²), ``ω̇`` (rad/s²), all in the world frame;
@@ -990,12 +991,12 @@ MAX_WITNESSES = 24
 
 
 @njit(cache=True, nogil=True)
-def evaluate(H, core_local, Rt_local, robot_slot, CU, Rt, I, K, broad_sq, prev,
+def evaluate(H, core_local, Rt_local, robot_joint, CU, Rt, I, K, broad_sq, prev,
              J, dJ, v, masks, obs, influence, safety, kp, kd, dt, second, gap, dsq, narrow, status):
     """One evaluation of the term: world cores, broad phase, closed-form narrow phase, witnesses, rows.
 
     Writes the robot bodies' world cores and rotations into ``CU`` and ``Rt`` (from the joint
-    placements ``H``, the cores ``core_local`` (n_robot, 4, 2: homogeneous centre and half axis
+    placements ``H``, each body's joint ``robot_joint`` (n_robot,), the cores ``core_local`` (n_robot, 4, 2: homogeneous centre and half axis
     in the joint frame) and the shape rotations ``Rt_local`` (joint → shape)), every pair's
     squared core-centre distance into ``dsq`` (P,), and for the broad-phase candidates (pairs
     with ``dsq < broad_sq``) the narrow phase into ``narrow`` (P, ``N_OUT``) and the status into
@@ -1007,8 +1008,8 @@ def evaluate(H, core_local, Rt_local, robot_slot, CU, Rt, I, K, broad_sq, prev,
     then those of the other witnesses (:func:`_witnesses`) closer than ``min(d + gap,
     influence)`` (m); ``C`` and ``R`` as :func:`rows` gives them.
     """
-    for i in range(robot_slot.shape[0]):
-        k = robot_slot[i]
+    for i in range(robot_joint.shape[0]):
+        k = robot_joint[i]
         for r in range(3):
             CU[i, 0, r] = H[k, r, 0] * core_local[i, 0, 0] + H[k, r, 1] * core_local[i, 1, 0] + \
                 H[k, r, 2] * core_local[i, 2, 0] + H[k, r, 3]

@@ -199,8 +199,7 @@ class _Pairs(NamedTuple):
 class _Slots(NamedTuple):
     """Joint slots of the kernels: 0 is the world (universe and obstacles), k the k-th moving joint."""
 
-    joints: list[int]  # the moving joint of slot k + 1
-    of_body: np.ndarray  # slot of every body
+    of_body: np.ndarray  # slot of every body (slot k + 1: the k-th moving joint in index order)
     masks: np.ndarray  # (slots, nv): 1 where a column of ᴬJ moves the slot's joint
 
 
@@ -320,7 +319,7 @@ def _joint_slots(model, bodies: list[_Body]) -> _Slots:
             if s != 0:
                 jm = model.joints[s]
                 masks[k + 1, jm.idx_v: jm.idx_v + jm.nv] = 1.0
-    return _Slots(joints, np.array([slot_of[b.joint] for b in bodies], dtype=np.intp), masks)
+    return _Slots(np.array([slot_of[b.joint] for b in bodies], dtype=np.intp), masks)
 
 
 def _local_cores(bodies: list[_Body]) -> tuple[np.ndarray, np.ndarray]:
@@ -411,8 +410,7 @@ class CollisionDistance(InequalityTerm):
         self._I, self._K, self._bound_sum = tables
         self._broad_sq = (self._bound_sum + self.influence_distance) ** 2
         self._n_robot = len(robot_bodies)
-        self._moving_joints = slots.joints
-        self._robot_slot = slots.of_body[:self._n_robot]
+        self._robot_joint = np.array([b.joint if b.joint > 0 else 0 for b in robot_bodies], dtype=np.intp)
         self._masks = slots.masks
         self._core_local, self._Rt_local = _local_cores(robot_bodies)
         self._allocate(len(bodies))
@@ -434,10 +432,6 @@ class CollisionDistance(InequalityTerm):
     def _allocate(self, n_bodies: int) -> None:
         """Per-step state and the kernels' buffers."""
         P = self.n_pairs
-        self._data: pin.Data | None = None  # the data of the Kinematics last evaluated (see _update_robot)
-        self._H = np.zeros((len(self._moving_joints) + 1, 4, 4))  # joint placements per slot (slot 0: the world)
-        self._H[0] = np.eye(4)
-        self._oMi_refs: list = []
         self._CU = np.zeros((n_bodies, 2, 3))  # world core of every body: centre, half axis
         self._Rt = np.tile(np.eye(3), (n_bodies, 1, 1))  # world → shape rotation of every body
         # Obstacle motion (o, ȯ, ω, ö, ω̇ per row), refreshed when an obstacle's version changes.
@@ -488,18 +482,11 @@ class CollisionDistance(InequalityTerm):
                 row[9:12] = o.linear_acceleration
                 row[12:] = o.angular_acceleration
 
-    def _update_robot(self, kin: Kinematics) -> None:
-        """Joint placements and ᴬJ̇ from the step's kinematics (the kernel derives the robot bodies' world cores)."""
-        kin.jacobian_time_variation()  # shared: computed once per update for every term that needs it
-        if kin.data is not self._data:
-            # Live references to the joint placements (tolist() keeps references; reading ``.np``
-            # from them is several times cheaper than indexing data.oMi every step).
-            self._data = kin.data
-            refs = kin.data.oMi.tolist()
-            self._oMi_refs = [(k + 1, refs[j]) for k, j in enumerate(self._moving_joints)]
-        H = self._H
-        for k, M in self._oMi_refs:
-            H[k] = M.np
+    def _update_robot(self, kin: Kinematics) -> np.ndarray:
+        """ᴬJ̇ (shared: computed once per update for every term that needs it) and the joint placements from the
+        step's kinematics (the kernel derives the robot bodies' world cores from them)."""
+        kin.jacobian_time_variation()
+        return kin.joint_placements()
 
     def _narrow(self, idx: np.ndarray):
         """``(idx, out, fallback)``: the narrow phase of pairs ``idx`` (rows with columns ``O_*`` of
@@ -524,10 +511,10 @@ class CollisionDistance(InequalityTerm):
     def _evaluate_state(self, kin: Kinematics) -> _Evaluation:
         """Steps 1–4 of the module docstring at ``kin``'s state: one compiled call."""
         self._sync_obstacles()
-        self._update_robot(kin)
-        data = kin.data  # the data _update_robot took its references from
+        H = self._update_robot(kin)
+        data = kin.data
         cand, ids, n_closest, C, R = _kernels.evaluate(
-            self._H, self._core_local, self._Rt_local, self._robot_slot, self._CU, self._Rt, self._I, self._K,
+            H, self._core_local, self._Rt_local, self._robot_joint, self._CU, self._Rt, self._I, self._K,
             self._broad_sq, self._prev, data.J, data.dJ, kin.v, self._masks, self._obs,
             self.influence_distance, self.safety_distance, self.kp, self.kd, self.dt or 0.0, self.second_order,
             self.witness_gap,
