@@ -40,10 +40,12 @@ def _ones(n: int) -> np.ndarray:
 def as_array(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
     """Return ``value`` as a finite float array of exactly ``shape`` (always a copy)."""
     # Fast path for the hot loop: a native float64 array of the right shape whose sum is finite (a NaN or inf
-    # anywhere makes the sum non-finite; a finite array whose sum overflows takes the full check below). A
-    # vector's sum is one dot with ones, a third of ndarray.sum's overhead.
+    # anywhere makes the sum non-finite; a finite array whose sum overflows takes the full check below). A short
+    # vector's sum is Python's sum of its list (half the cost of a dot with ones, a sixth of ndarray.sum's), a
+    # longer one's that dot.
     if type(value) is np.ndarray and value.dtype is _FLOAT64 and value.shape == shape and math.isfinite(
-            value.dot(_ones(shape[0])) if len(shape) == 1 else value.sum()):
+            (sum(value.tolist()) if shape[0] <= 32 else value.dot(_ones(shape[0]))) if len(shape) == 1
+            else value.sum()):
         return value.copy()
     try:
         arr = np.array(value, dtype=float)

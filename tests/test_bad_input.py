@@ -419,3 +419,24 @@ def test_vector_check_refuses_every_non_finite_entry_and_accepts_huge_finite_one
         y[rng.integers(n)] = bad
         with pytest.raises(ts.InvalidParameterError, match="q must be finite"):
             as_vector("q", y, n)
+
+
+# --------------------------------------------------------------------------- the finiteness check of every array
+@pytest.mark.parametrize("seed", range(40))
+def test_as_array_refuses_every_non_finite_entry_and_copies_every_finite_array(seed):
+    """``as_array``'s fast path (a sum that must be finite) against ``np.isfinite`` on every entry: vectors on
+    both sides of the short-vector cut-off, matrices, finite values whose sum overflows (the full check then
+    decides), and one NaN or ±inf at a random place."""
+    from taskstack._validation import as_array
+
+    rng = np.random.default_rng(seed)
+    shape = (int(rng.integers(1, 70)),) if seed % 3 else (int(rng.integers(1, 6)), int(rng.integers(1, 6)))
+    scale = 1e308 if seed % 4 == 0 else 10.0 ** rng.uniform(-3, 3)
+    value = rng.uniform(-1.0, 1.0, shape) * scale
+    bad = value.copy()
+    bad.flat[int(rng.integers(bad.size))] = (np.nan, np.inf, -np.inf)[seed % 3]
+    with np.errstate(over="ignore", invalid="ignore"):  # numpy's overflow warnings of the huge sums
+        out = as_array("x", value, shape)
+        with pytest.raises(ts.InvalidParameterError, match="x must be finite"):
+            as_array("x", bad, shape)
+    assert out is not value and np.array_equal(out, value)
