@@ -90,6 +90,7 @@ N_OUT = 28
 
 _TINY = 1e-300
 _CONTACT = 1e-9  # core separation (m) below which the normal cannot be read from the closest points
+_PRUNE_MARGIN = 1e-9  # m: a witness whose separation bound exceeds the limit by this much is not computed
 
 
 # Sides of a pair as int64 values, not literals: a literal 0 or 1 argument makes numba type the callee once per
@@ -649,7 +650,18 @@ def _segment_box_witnesses(p, I, K, CU, Rt, main, r, limit, buf, k, work):
     zero = (0.0, 0.0, 0.0)
     if _dot(u, u) == 0.0:
         return k  # a point's distance to a convex set is C¹: no kinks, no other witnesses
+    # A sub-distance is at least its features' separation along the pair's normal n (box → segment): the least
+    # n·x over the segment's part minus the largest n·y over the box's part. A feature whose separation minus ρ
+    # reaches the limit (plus far more than the rounding of either side) cannot give a row: it is not computed.
+    n = _row(main, r, O_N) if seg_side == 0 else _scale(-1.0, _row(main, r, O_N))
+    nb = (_dot(n, _axis(Rt, bx, 0)), _dot(n, _axis(Rt, bx, 1)), _dot(n, _axis(Rt, bx, 2)))
+    n_bc = _dot(n, bc)
+    cut = limit + rho + _PRUNE_MARGIN
+    box_top = n_bc + h[0] * abs(nb[0]) + h[1] * abs(nb[1]) + h[2] * abs(nb[2])
+    n_c, n_u = _dot(n, c), _dot(n, u)
     for end in (-1.0, 1.0):
+        if n_c + end * n_u - box_top >= cut:
+            continue
         ps, pb, _, x = _segment_box(_axpy(end, u, c), zero, bc, Rt, bx, h, work)
         gap = _norm(_sub(ps, pb))
         if gap > _CONTACT and gap - rho < limit:
@@ -661,8 +673,11 @@ def _segment_box_witnesses(p, I, K, CU, Rt, main, r, limit, buf, k, work):
     for ax in range(3):
         j1, j2 = (ax + 1) % 3, (ax + 2) % 3
         b1, b2, ue = _axis(Rt, bx, j1), _axis(Rt, bx, j2), _scale(h[ax], _axis(Rt, bx, ax))
+        edge_half = h[ax] * abs(nb[ax])
         for s1 in (-1.0, 1.0):
             for s2 in (-1.0, 1.0):
+                if n_c - abs(n_u) - (n_bc + s1 * h[j1] * nb[j1] + s2 * h[j2] * nb[j2] + edge_half) >= cut:
+                    continue
                 ce = _axpy(s2 * h[j2], b2, _axpy(s1 * h[j1], b1, bc))
                 sig, tau, ps, pe = _closest_segments(c, u, ce, ue)
                 gap = _norm(_sub(ps, pe))
@@ -681,10 +696,22 @@ def _box_box_witnesses(p, I, K, CU, Rt, main, r, limit, buf, k, work):
     A, B = I[p, I_A], I[p, I_B]
     ha, hb = _row(K, p, K_BOX_HA), _row(K, p, K_BOX_H)
     k0 = k
+    cut = limit + _PRUNE_MARGIN  # as in _segment_box_witnesses: a bound along the normal skips far edges
     for side in range(2):
         X, Y = (A, B) if side == 0 else (B, A)
-        hy = hb if side == 0 else ha
+        hx, hy = (ha, hb) if side == 0 else (hb, ha)
+        n = _row(main, r, O_N) if side == 0 else _scale(-1.0, _row(main, r, O_N))  # Y → X
+        nx = (_dot(n, _axis(Rt, X, 0)), _dot(n, _axis(Rt, X, 1)), _dot(n, _axis(Rt, X, 2)))
+        top_y = _dot(n, _vec(CU, Y, 0)) + hy[0] * abs(_dot(n, _axis(Rt, Y, 0))) + \
+            hy[1] * abs(_dot(n, _axis(Rt, Y, 1))) + hy[2] * abs(_dot(n, _axis(Rt, Y, 2)))
+        n_cx = _dot(n, _vec(CU, X, 0))
         for e in range(12):
+            ax = e // 4  # the edge's geometry as _box_edge_to_box has it
+            j1, j2 = (ax + 1) % 3, (ax + 2) % 3
+            s1 = -1.0 if e % 4 < 2 else 1.0
+            s2 = -1.0 if e % 2 == 0 else 1.0
+            if n_cx + s1 * hx[j1] * nx[j1] + s2 * hx[j2] * nx[j2] - hx[ax] * abs(nx[ax]) - top_y >= cut:
+                continue
             pe, qe, sig, x = _box_edge_to_box(A, B, side, e, ha, hb, CU, Rt, work)
             gap = _norm(_sub(pe, qe))
             if gap > _CONTACT and gap < limit:
