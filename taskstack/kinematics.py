@@ -113,6 +113,8 @@ class Kinematics:
         self._valid = False
         self._dJ_valid = False
         self._placements: tuple[pin.Data, np.ndarray, list] | None = None
+        self._views_data: pin.Data | None = None
+        self._frame_views: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def update(self, q, v) -> None:
         """Forward kinematics at (q, v) with q̈ = 0 and the joint Jacobians; invalidates the frame cache.
@@ -196,10 +198,11 @@ class Kinematics:
         if state is None:
             self._check()
             model, data = self.model, self.data
-            placement = pin.updateFramePlacement(model, data, frame_id)  # a copy of data.oMf[frame_id]
+            pin.updateFramePlacement(model, data, frame_id)
+            rotation, translation = self._placement_views(frame_id)
             state = FrameState(
-                position=placement.translation,  # a view of that copy, which nothing else holds
-                rotation=placement.rotation.copy(),
+                position=translation.copy(),
+                rotation=rotation.copy(),
                 jacobian=pin.getFrameJacobian(model, data, frame_id, _LOCAL),
                 velocity=pin.getFrameVelocity(model, data, frame_id, _LOCAL).vector,
                 drift=pin.getFrameAcceleration(model, data, frame_id, _LOCAL).vector,
@@ -207,6 +210,18 @@ class Kinematics:
             )
             self._frames[frame_id] = state
         return state
+
+    def _placement_views(self, frame_id: int) -> tuple[np.ndarray, np.ndarray]:
+        """Views of ``data.oMf[frame_id]``'s rotation and translation (eigenpy hands them out as views of the
+        placement's memory, which ``updateFramePlacement`` rewrites in place): made once per frame and ``data``,
+        they spare the copy of an SE3 and the conversion of its parts at every update."""
+        if self._views_data is not self.data:
+            self._views_data, self._frame_views = self.data, {}
+        views = self._frame_views.get(frame_id)
+        if views is None:
+            M = self.data.oMf[frame_id]  # a reference into data.oMf, not a copy
+            views = self._frame_views[frame_id] = (M.rotation, M.translation)
+        return views
 
     def spatial_frame(self, frame_id: int) -> SpatialFrameState:
         """Spatial (``pin.WORLD``) kinematics of frame ``frame_id`` (computed once per update)."""

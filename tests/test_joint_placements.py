@@ -102,3 +102,33 @@ def test_joint_placements_before_an_update_is_refused():
     kin = Kinematics(ts.load_robot("ur5").model)
     with pytest.raises(RuntimeError, match="update"):
         kin.joint_placements()
+
+
+@pytest.mark.parametrize("name", ["ur5", "panda"])
+def test_frame_states_are_copies_that_later_updates_leave_alone(name):
+    """``Kinematics.frame`` reads the placement through views of ``data.oMf``: what it returns must be copies
+    (a frame state of an earlier update keeps its values), and a new ``data`` gets new views."""
+    robot = ts.load_robot(name)
+    kin = Kinematics(robot.model)
+    rng = np.random.default_rng(zlib.crc32(name.encode()) + 1)
+    fid = robot.frame_id(ts.KNOWN_ROBOTS[name].end_frame)
+
+    def reference(q):
+        data = robot.model.createData()
+        pin.framesForwardKinematics(robot.model, data, q)
+        return data.oMf[fid]
+
+    q1, v1 = _random_state(robot.model, rng)
+    kin.update(q1, v1)
+    first = kin.frame(fid)
+    for _ in range(3):
+        q, v = _random_state(robot.model, rng)
+        kin.update(q, v)
+        now = kin.frame(fid)
+        np.testing.assert_array_equal(now.position, reference(q).translation)
+        np.testing.assert_array_equal(now.rotation, reference(q).rotation)
+    np.testing.assert_array_equal(first.position, reference(q1).translation)  # untouched by the later updates
+    np.testing.assert_array_equal(first.rotation, reference(q1).rotation)
+    kin.data = robot.model.createData()
+    kin.update(q1, v1)
+    np.testing.assert_array_equal(kin.frame(fid).position, reference(q1).translation)
