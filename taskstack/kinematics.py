@@ -252,7 +252,7 @@ def _placements_of(data: pin.Data, zero_copy: bool = True) -> tuple[np.ndarray, 
     base = rot[0].__array_interface__["data"][0]
     stride = rot[1].__array_interface__["data"][0] - base if nj > 1 else 96
     expected = np.stack([M.np[:3] for M in refs])
-    laid_out = stride > 0 and all(
+    laid_out = stride > 0 and stride % 8 == 0 and all(
         r.strides == (8, 24) and r.flags.f_contiguous and not r.flags.owndata and t.strides == (8,)
         and r.__array_interface__["data"][0] == base + j * stride
         and t.__array_interface__["data"][0] == base + j * stride + 72
