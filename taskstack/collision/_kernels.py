@@ -493,6 +493,14 @@ def _segment_box_pair(p, I, K, CU, Rt, out, r, work):
     return S_OK
 
 
+@njit(**_INLINE)
+def _box_edge(e):
+    """Edge ``e`` (0–11) of a box: ``(k, j1, j2, s1, s2)``, it runs along axis ``k = e // 4``, offset by
+    ``s1 h_{j1}`` and ``s2 h_{j2}`` on the next two axes (signs ``(−,−), (−,+), (+,−), (+,+)`` for ``e % 4``)."""
+    k = e // 4
+    return k, (k + 1) % 3, (k + 2) % 3, -1.0 if e % 4 < 2 else 1.0, -1.0 if e % 2 == 0 else 1.0
+
+
 @njit(cache=True, nogil=True)
 def _box_edge_to_box(A, B, side, e, ha, hb, CU, Rt, work):
     """Edge ``e`` (0–11) of box X = (A, B)[side] against the other box Y: :func:`_segment_box`'s closest points
@@ -500,10 +508,7 @@ def _box_edge_to_box(A, B, side, e, ha, hb, CU, Rt, work):
     offset by ∓ the half extents on the next two axes (signs ``(−,−), (−,+), (+,−), (+,+)`` for ``e % 4``)."""
     X, Y = (A, B) if side == 0 else (B, A)
     hx, hy = (ha, hb) if side == 0 else (hb, ha)
-    k = e // 4
-    s1 = -1.0 if e % 4 < 2 else 1.0
-    s2 = -1.0 if e % 2 == 0 else 1.0
-    j1, j2 = (k + 1) % 3, (k + 2) % 3
+    k, j1, j2, s1, s2 = _box_edge(e)
     u = _scale(hx[k], _axis(Rt, X, k))
     ce = _axpy(s2 * hx[j2], _axis(Rt, X, j2), _axpy(s1 * hx[j1], _axis(Rt, X, j1), _vec(CU, X, 0)))
     return _segment_box(ce, u, _vec(CU, Y, 0), Rt, Y, hy, work)
@@ -706,10 +711,7 @@ def _box_box_witnesses(p, I, K, CU, Rt, main, r, limit, buf, k, work):
             hy[1] * abs(_dot(n, _axis(Rt, Y, 1))) + hy[2] * abs(_dot(n, _axis(Rt, Y, 2)))
         n_cx = _dot(n, _vec(CU, X, 0))
         for e in range(12):
-            ax = e // 4  # the edge's geometry as _box_edge_to_box has it
-            j1, j2 = (ax + 1) % 3, (ax + 2) % 3
-            s1 = -1.0 if e % 4 < 2 else 1.0
-            s2 = -1.0 if e % 2 == 0 else 1.0
+            ax, j1, j2, s1, s2 = _box_edge(e)
             if n_cx + s1 * hx[j1] * nx[j1] + s2 * hx[j2] * nx[j2] - hx[ax] * abs(nx[ax]) - top_y >= cut:
                 continue
             pe, qe, sig, x = _box_edge_to_box(A, B, side, e, ha, hb, CU, Rt, work)
