@@ -51,12 +51,8 @@ def _scene(rng, kind: str):
 def _witnesses(I, Kc, CU, Rt, main, limit, compiled: bool):
     buf = np.zeros((K.MAX_WITNESSES, K.N_OUT))
     work = np.empty(18)
-    if I[0, K.I_METHOD] == K.M_BOX:
-        kernel = K._segment_box_witnesses
-        args = (0, I, Kc, CU, Rt, main, 0, limit, buf, np.int64(0), work)
-    else:
-        kernel = K._box_box_witnesses
-        args = (0, I, Kc, CU, Rt, main, 0, limit, buf, np.int64(0), work)
+    kernel = K._segment_box_witnesses if I[0, K.I_METHOD] == K.M_BOX else K._box_box_witnesses
+    args = (0, I, Kc, CU, Rt, main, 0, limit, buf, np.int64(0), work)
     if compiled:
         return buf[:kernel(*args)]
     margin = K._PRUNE_MARGIN

@@ -501,6 +501,23 @@ def _box_edge(e):
     return k, (k + 1) % 3, (k + 2) % 3, -1.0 if e % 4 < 2 else 1.0, -1.0 if e % 2 == 0 else 1.0
 
 
+@njit(**_INLINE)
+def _box_along(n, centre, Rt, bx, h):
+    """Box ``bx`` (centre, half extents h) on the unit direction n: ``(n·centre, (n·a_0, n·a_1, n·a_2), max n·y)``
+    with a_k its axes and the max over the box (m)."""
+    na = (_dot(n, _axis(Rt, bx, 0)), _dot(n, _axis(Rt, bx, 1)), _dot(n, _axis(Rt, bx, 2)))
+    nc = _dot(n, centre)
+    return nc, na, nc + h[0] * abs(na[0]) + h[1] * abs(na[1]) + h[2] * abs(na[2])
+
+
+@njit(**_INLINE)
+def _edge_along(nc, na, h, e):
+    """Edge ``e`` of the box of :func:`_box_along` on the same direction: ``(n·(edge centre), half its extent)``
+    (m); the edge spans ``mid ± half``."""
+    ax, j1, j2, s1, s2 = _box_edge(e)
+    return nc + s1 * h[j1] * na[j1] + s2 * h[j2] * na[j2], h[ax] * abs(na[ax])
+
+
 @njit(cache=True, nogil=True)
 def _box_edge_to_box(A, B, side, e, ha, hb, CU, Rt, work):
     """Edge ``e`` (0–11) of box X = (A, B)[side] against the other box Y: :func:`_segment_box`'s closest points
@@ -659,10 +676,8 @@ def _segment_box_witnesses(p, I, K, CU, Rt, main, r, limit, buf, k, work):
     # n·x over the segment's part minus the largest n·y over the box's part. A feature whose separation minus ρ
     # reaches the limit (plus far more than the rounding of either side) cannot give a row: it is not computed.
     n = _row(main, r, O_N) if seg_side == 0 else _scale(-1.0, _row(main, r, O_N))
-    nb = (_dot(n, _axis(Rt, bx, 0)), _dot(n, _axis(Rt, bx, 1)), _dot(n, _axis(Rt, bx, 2)))
-    n_bc = _dot(n, bc)
+    n_bc, nb, box_top = _box_along(n, bc, Rt, bx, h)
     cut = limit + rho + _PRUNE_MARGIN
-    box_top = n_bc + h[0] * abs(nb[0]) + h[1] * abs(nb[1]) + h[2] * abs(nb[2])
     n_c, n_u = _dot(n, c), _dot(n, u)
     for end in (-1.0, 1.0):
         if n_c + end * n_u - box_top >= cut:
@@ -675,23 +690,20 @@ def _segment_box_witnesses(p, I, K, CU, Rt, main, r, limit, buf, k, work):
             _put_box_point(buf, k, 1 - seg_side, Rt, bx, x, h)
             if _is_new(buf, k, k0, main, r):
                 k += 1
-    for ax in range(3):
-        j1, j2 = (ax + 1) % 3, (ax + 2) % 3
-        b1, b2, ue = _axis(Rt, bx, j1), _axis(Rt, bx, j2), _scale(h[ax], _axis(Rt, bx, ax))
-        edge_half = h[ax] * abs(nb[ax])
-        for s1 in (-1.0, 1.0):
-            for s2 in (-1.0, 1.0):
-                if n_c - abs(n_u) - (n_bc + s1 * h[j1] * nb[j1] + s2 * h[j2] * nb[j2] + edge_half) >= cut:
-                    continue
-                ce = _axpy(s2 * h[j2], b2, _axpy(s1 * h[j1], b1, bc))
-                sig, tau, ps, pe = _closest_segments(c, u, ce, ue)
-                gap = _norm(_sub(ps, pe))
-                if gap > _CONTACT and gap - rho < limit:
-                    _put_oriented(buf, k, gap - rho, _scale(1.0 / gap, _sub(ps, pe)), ps, pe, rho, seg_side)
-                    _put_segment(buf, k, seg_side, u, sig)
-                    _put_segment(buf, k, 1 - seg_side, _axis(Rt, bx, ax), tau)
-                    if _is_new(buf, k, k0, main, r):
-                        k += 1
+    for e in range(12):
+        mid, half = _edge_along(n_bc, nb, h, e)
+        if n_c - abs(n_u) - (mid + half) >= cut:
+            continue
+        ax, j1, j2, s1, s2 = _box_edge(e)
+        ce = _axpy(s2 * h[j2], _axis(Rt, bx, j2), _axpy(s1 * h[j1], _axis(Rt, bx, j1), bc))
+        sig, tau, ps, pe = _closest_segments(c, u, ce, _scale(h[ax], _axis(Rt, bx, ax)))
+        gap = _norm(_sub(ps, pe))
+        if gap > _CONTACT and gap - rho < limit:
+            _put_oriented(buf, k, gap - rho, _scale(1.0 / gap, _sub(ps, pe)), ps, pe, rho, seg_side)
+            _put_segment(buf, k, seg_side, u, sig)
+            _put_segment(buf, k, 1 - seg_side, _axis(Rt, bx, ax), tau)
+            if _is_new(buf, k, k0, main, r):
+                k += 1
     return k
 
 
@@ -706,13 +718,11 @@ def _box_box_witnesses(p, I, K, CU, Rt, main, r, limit, buf, k, work):
         X, Y = (A, B) if side == 0 else (B, A)
         hx, hy = (ha, hb) if side == 0 else (hb, ha)
         n = _row(main, r, O_N) if side == 0 else _scale(-1.0, _row(main, r, O_N))  # Y → X
-        nx = (_dot(n, _axis(Rt, X, 0)), _dot(n, _axis(Rt, X, 1)), _dot(n, _axis(Rt, X, 2)))
-        top_y = _dot(n, _vec(CU, Y, 0)) + hy[0] * abs(_dot(n, _axis(Rt, Y, 0))) + \
-            hy[1] * abs(_dot(n, _axis(Rt, Y, 1))) + hy[2] * abs(_dot(n, _axis(Rt, Y, 2)))
-        n_cx = _dot(n, _vec(CU, X, 0))
+        n_cx, nx, _ = _box_along(n, _vec(CU, X, 0), Rt, X, hx)
+        top_y = _box_along(n, _vec(CU, Y, 0), Rt, Y, hy)[2]
         for e in range(12):
-            ax, j1, j2, s1, s2 = _box_edge(e)
-            if n_cx + s1 * hx[j1] * nx[j1] + s2 * hx[j2] * nx[j2] - hx[ax] * abs(nx[ax]) - top_y >= cut:
+            mid, half = _edge_along(n_cx, nx, hx, e)
+            if mid - half - top_y >= cut:
                 continue
             pe, qe, sig, x = _box_edge_to_box(A, B, side, e, ha, hb, CU, Rt, work)
             gap = _norm(_sub(pe, qe))
@@ -1025,8 +1035,8 @@ def evaluate(H, core_local, Rt_local, robot_joint, CU, Rt, I, K, broad_sq, prev,
     """One evaluation of the term: world cores, broad phase, closed-form narrow phase, witnesses, rows.
 
     Writes the robot bodies' world cores and rotations into ``CU`` and ``Rt`` (from the joint
-    placements ``H``, each body's joint ``robot_joint`` (n_robot,), the cores ``core_local`` (n_robot, 4, 2: homogeneous centre and half axis
-    in the joint frame) and the shape rotations ``Rt_local`` (joint → shape)), every pair's
+    placements ``H``, each robot body's joint ``robot_joint`` (n_robot,), the cores ``core_local``
+    (n_robot, 4, 2: homogeneous centre and half axis in the joint frame) and the shape rotations ``Rt_local`` (joint → shape)), every pair's
     squared core-centre distance into ``dsq`` (P,), and for the broad-phase candidates (pairs
     with ``dsq < broad_sq``) the narrow phase into ``narrow`` (P, ``N_OUT``) and the status into
     ``status`` (P,), candidate by candidate; the candidates' normals become the contact memory

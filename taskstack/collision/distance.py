@@ -410,7 +410,7 @@ class CollisionDistance(InequalityTerm):
         self._I, self._K, self._bound_sum = tables
         self._broad_sq = (self._bound_sum + self.influence_distance) ** 2
         self._n_robot = len(robot_bodies)
-        self._robot_joint = np.array([b.joint if b.joint > 0 else 0 for b in robot_bodies], dtype=np.intp)
+        self._robot_joint = np.array([b.joint for b in robot_bodies], dtype=np.intp)  # 0: the universe
         self._masks = slots.masks
         self._core_local, self._Rt_local = _local_cores(robot_bodies)
         self._allocate(len(bodies))
